@@ -1,0 +1,81 @@
+# tearsheet: the pipeline DAG and the user's entry points. `make help` lists the targets.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+
+SCENE ?= scenes/default.toml
+NAME  := $(basename $(notdir $(SCENE)))
+OUT   ?= build/$(NAME)
+VENV  := .venv
+PY    := $(VENV)/bin/python
+# Apt packages the project needs: LLVM 19 for Mitsuba's CPU (llvm_*) variants; Debian 12's LLVM 15
+# fails in Mitsuba 3.9 with "Cannot select fminimum".
+APT_PACKAGES := libllvm19
+
+# Code each stage's outputs depend on (editing a stage reruns it and everything after it).
+COMMON_SRC := pipeline/scene.py pipeline/fileio.py pipeline/plyio.py pipeline/tolerances.py pipeline/cli.py
+SIM_SRC    := $(COMMON_SRC) pipeline/mesh.py pipeline/fem.py pipeline/fracture.py pipeline/remesh.py \
+              pipeline/cracks.py pipeline/simulate.py
+TEX_SRC    := $(COMMON_SRC) pipeline/exrio.py $(wildcard pipeline/texture*.py pipeline/noise*.py pipeline/ribbon*.py)
+RENDER_SRC := $(COMMON_SRC) pipeline/exrio.py $(wildcard render/*.py)
+# Number of steps of the scene, read by the one scene parser (recursive '=': only run when used).
+STEPS = $(shell $(PY) -m pipeline steps $(SCENE))
+STEP_IDS = $(shell seq -f '%04g' 0 $(STEPS))
+
+.PHONY: help setup setup-system setup-python test sim textures frames preview references bench clean
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
+	@echo "variables: SCENE=$(SCENE) OUT=$(OUT)"
+
+setup: setup-system setup-python ## install system packages (apt-get) and the Python package into .venv/
+
+setup-system: ## apt-get the system libraries (root, or sudo when available)
+	@if ! command -v apt-get >/dev/null; then \
+	  echo "setup: no apt-get here; install these yourself: $(APT_PACKAGES)"; \
+	elif [ "$$(id -u)" = 0 ]; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PACKAGES); \
+	else \
+	  sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(APT_PACKAGES); \
+	fi
+
+setup-python: $(VENV)/.installed ## the Python package and its dependencies, editable, in .venv/
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+test: $(VENV)/.installed ## run the test suite
+	$(PY) -m pytest -q
+
+# --- simulation: sequential, one stamp for all steps ---------------------------------------
+$(OUT)/sim/.done: $(SCENE) $(SIM_SRC) | $(VENV)/.installed
+	$(PY) -m pipeline simulate $(SCENE) --out $(OUT)
+
+sim: $(OUT)/sim/.done ## simulate SCENE into OUT/sim/ (one PLY + cracks JSON per step)
+
+# --- texture: one target per step (parallel with make -j) -----------------------------------
+TEXTURES = $(foreach k,$(STEP_IDS),$(OUT)/tex/step_$(k)/manifest.json)
+$(OUT)/tex/step_%/manifest.json: $(OUT)/sim/.done $(TEX_SRC)
+	$(PY) -m pipeline texture $(SCENE) --step $* --out $(OUT)
+
+textures: $(OUT)/sim/.done ## bake torn-edge ribbons and alpha maps, one job per step
+	@$(MAKE) --no-print-directory $(TEXTURES)
+
+# --- render: one target per frame ---------------------------------------------------------------
+FRAMES = $(foreach k,$(STEP_IDS),$(OUT)/frames/frame_$(k).exr)
+$(OUT)/frames/frame_%.exr: $(OUT)/tex/step_%/manifest.json $(RENDER_SRC)
+	$(PY) -m render frame $(SCENE) --step $* --out $(OUT)
+
+frames: $(OUT)/sim/.done ## render every step of SCENE to OUT/frames/frame_NNNN.exr
+	@$(MAKE) --no-print-directory $(FRAMES)
+
+preview: frames ## tonemapped PNGs, a contact sheet and an animation under OUT/preview/
+	$(PY) -m render preview $(SCENE) --out $(OUT)
+
+references: $(VENV)/.installed ## re-render the image-test references under tests/references/
+	$(PY) -m render references
+
+clean: ## remove OUT (the build folder of SCENE)
+	rm -rf $(OUT)

@@ -1,0 +1,1 @@
+"""tearsheet pipeline: scene loading, the FEM fracture simulation and texture baking."""

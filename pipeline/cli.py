@@ -1,0 +1,72 @@
+"""Command line of the pipeline stages: `python -m pipeline {simulate,texture,steps,keys} ...`.
+
+Errors reach the user as one line on stderr and exit code 2 (bad input) or 1 (failure)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .scene import SceneError, key_table_markdown, load_scene
+
+
+def default_out(scene_name: str) -> Path:
+    return Path("build") / scene_name
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from .simulate import run
+
+    scene = load_scene(args.scene)
+    run(scene, args.out or default_out(scene.name), log=lambda s: print(s, flush=True))
+    return 0
+
+
+def _texture(args: argparse.Namespace) -> int:
+    from .texture import bake_step
+
+    scene = load_scene(args.scene)
+    bake_step(scene, args.out or default_out(scene.name), args.step, log=lambda s: print(s, flush=True))
+    return 0
+
+
+def _steps(args: argparse.Namespace) -> int:
+    print(load_scene(args.scene).simulation.steps)
+    return 0
+
+
+def _keys(args: argparse.Namespace) -> int:
+    print(key_table_markdown())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m pipeline", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="run the FEM fracture simulation, one PLY + cracks JSON per step")
+    s.add_argument("scene", help="scene TOML file")
+    s.add_argument("--out", type=Path, help="output folder (default build/<scene name>)")
+    s.set_defaults(func=_simulate)
+    s = sub.add_parser("texture", help="bake the torn-edge ribbons and alpha maps of one step")
+    s.add_argument("scene", help="scene TOML file")
+    s.add_argument("--step", type=int, required=True, help="step number N (reads sim/step_NNNN.*)")
+    s.add_argument("--out", type=Path, help="output folder (default build/<scene name>)")
+    s.set_defaults(func=_texture)
+    s = sub.add_parser("steps", help="print the scene's number of steps (for the Makefile)")
+    s.add_argument("scene")
+    s.set_defaults(func=_steps)
+    s = sub.add_parser("keys", help="print the table of scene keys (README)")
+    s.set_defaults(func=_keys)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except SceneError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,125 @@
+"""Linear static FEM of the sheet: element stiffness, sparse assembly, the solve of F = K u, stress.
+
+Two models (paper §3.1): "cst", constant-strain triangles in plane stress, and "truss", the paper's
+model where every triangle edge is a bar of stiffness k = E A / l. Both report element stress from
+the displacement gradient with the plane-stress law. Everything is vectorized over elements.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from .mesh import signed_areas
+
+
+def plane_stress_matrix(E: float, nu: float) -> np.ndarray:
+    """(3, 3) plane-stress elasticity D mapping (εxx, εyy, γxy) to (σxx, σyy, σxy), in Pa."""
+    c = E / (1.0 - nu * nu)
+    return c * np.array([[1.0, nu, 0.0], [nu, 1.0, 0.0], [0.0, 0.0, 0.5 * (1.0 - nu)]])
+
+
+def shape_gradients(points: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gradients of the linear shape functions, (m, 3, 2) in 1/m, and (m,) signed areas in m²."""
+    p = points[tris]  # (m, 3, 2)
+    area = signed_areas(points, tris)
+    # ∇N_i = (y_j − y_k, x_k − x_j) / (2A) for (i, j, k) cyclic.
+    pj, pk = np.roll(p, -1, axis=1), np.roll(p, -2, axis=1)
+    grad = np.stack([pj[..., 1] - pk[..., 1], pk[..., 0] - pj[..., 0]], axis=-1)
+    return grad / (2.0 * area)[:, None, None], area
+
+
+def strain_displacement(grad: np.ndarray) -> np.ndarray:
+    """(m, 3, 6) B matrices mapping element dofs (u0x, u0y, u1x, ...) to (εxx, εyy, γxy)."""
+    m = grad.shape[0]
+    B = np.zeros((m, 3, 6))
+    B[:, 0, 0::2] = grad[:, :, 0]
+    B[:, 1, 1::2] = grad[:, :, 1]
+    B[:, 2, 0::2] = grad[:, :, 1]
+    B[:, 2, 1::2] = grad[:, :, 0]
+    return B
+
+
+def cst_stiffness(points: np.ndarray, tris: np.ndarray, E: float, nu: float, thickness: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """CST element stiffness: (m, 6, 6) in N/m and the (m, 6) global dof indices."""
+    grad, area = shape_gradients(points, tris)
+    B = strain_displacement(grad)
+    D = plane_stress_matrix(E, nu)
+    Ke = np.einsum("eki,kl,elj->eij", B, D, B) * (thickness * area)[:, None, None]
+    dofs = np.stack([2 * tris, 2 * tris + 1], axis=-1).reshape(len(tris), 6)
+    return Ke, dofs
+
+
+def bar_stiffness(a: np.ndarray, b: np.ndarray, EA: np.ndarray) -> np.ndarray:
+    """(k, 4, 4) stiffness of bars from (k, 2) ends a to b with axial rigidity EA (N): k = EA / l
+    along the bar's direction, for dofs (ax, ay, bx, by)."""
+    d = b - a
+    length = np.hypot(d[:, 0], d[:, 1])
+    n = d / length[:, None]
+    nn = np.einsum("ki,kj->kij", n, n) * (EA / length)[:, None, None]
+    return np.block([[nn, -nn], [-nn, nn]])
+
+
+def truss_stiffness(points: np.ndarray, tris: np.ndarray, E: float, thickness: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Truss model: each triangle contributes a bar along each of its edges with cross-section
+    A = thickness × area / length (so an equilateral lattice has in-plane modulus E, ν = 1/3).
+    Returns (3m, 4, 4) bar stiffness and (3m, 4) global dof indices."""
+    area = np.abs(signed_areas(points, tris))
+    ends = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    a, b = points[ends[:, 0]], points[ends[:, 1]]
+    length = np.hypot(*(b - a).T)
+    EA = E * thickness * np.tile(area, 3) / length
+    Ke = bar_stiffness(a, b, EA)
+    dofs = np.stack([2 * ends, 2 * ends + 1], axis=-1).reshape(len(ends), 4)
+    return Ke, dofs
+
+
+def assemble(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray) -> sp.csr_matrix:
+    """Sum element matrices (k, d, d) at dof indices (k, d) into an (n_dofs, n_dofs) CSR matrix."""
+    d = dofs.shape[1]
+    rows = np.repeat(dofs, d, axis=1).ravel()
+    cols = np.tile(dofs, (1, d)).ravel()
+    return sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(n_dofs, n_dofs)).tocsr()
+
+
+def stiffness_matrix(points: np.ndarray, tris: np.ndarray, model: str, E: float, nu: float,
+                     thickness: float) -> sp.csr_matrix:
+    """Global (2n, 2n) stiffness K (N/m) of the mesh at `points` for `model` "cst" or "truss"."""
+    if model == "cst":
+        Ke, dofs = cst_stiffness(points, tris, E, nu, thickness)
+    elif model == "truss":
+        Ke, dofs = truss_stiffness(points, tris, E, thickness)
+    else:
+        raise ValueError(f"unknown model {model!r}")
+    return assemble(2 * len(points), Ke, dofs)
+
+
+def solve_static(K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
+                 values: np.ndarray | None = None) -> np.ndarray:
+    """Solve K u = f for u with Dirichlet dofs.
+
+    K: (N, N) sparse stiffness; f: (N,) loads (N); prescribed: (N,) bool, dofs with known
+    displacement; values: (N,) prescribed displacements (m), zero if None. Returns (N,) u (m).
+    Uses SuperLU with the MMD(AᵀA) column ordering (faster than the default on sheet meshes).
+    """
+    u = np.zeros(K.shape[0]) if values is None else np.where(prescribed, values, 0.0)
+    free = ~prescribed
+    if not free.any():
+        return u
+    Kff = K[free][:, free].tocsc()
+    rhs = f[free] - K[free][:, prescribed] @ u[prescribed]
+    u[free] = splu(Kff, permc_spec="MMD_AT_PLUS_A").solve(rhs)
+    return u
+
+
+def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float
+                   ) -> np.ndarray:
+    """(m, 2, 2) Cauchy stress (Pa) of each triangle from the displacement gradient of (n, 2) u,
+    plane-stress law (small strain)."""
+    grad, _ = shape_gradients(points, tris)
+    B = strain_displacement(grad)
+    ue = u[tris].reshape(len(tris), 6)
+    s = np.einsum("kl,eli,ei->ek", plane_stress_matrix(E, nu), B, ue)
+    return np.stack([np.stack([s[:, 0], s[:, 2]], -1), np.stack([s[:, 2], s[:, 1]], -1)], axis=1)

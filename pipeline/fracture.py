@@ -1,0 +1,98 @@
+"""The fracture criterion of the paper (§3.2, after O'Brien & Hodgins 1999), in 2D.
+
+Stress split into tension and compression (eq. 3–5), the nodal tensile and compressive forces of
+every element (eq. 6–7), the separation tensor of every node (eq. 8) and the choice of the node
+that breaks (§3.2.4). Pure functions over arrays, vectorized over elements and nodes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def outer_over_norm(a: np.ndarray) -> np.ndarray:
+    """m(a) = a aᵀ / |a| for (..., 2) vectors, 0 where a = 0 (paper eq. 5). Returns (..., 2, 2)."""
+    norm = np.linalg.norm(a, axis=-1)
+    safe = np.where(norm > 0.0, norm, 1.0)
+    return np.where((norm > 0.0)[..., None, None], np.einsum("...i,...j->...ij", a, a) / safe[..., None, None], 0.0)
+
+
+def split_stress(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tensile and compressive parts of (m, 2, 2) stresses (paper eq. 3–4):
+    σ⁺ = Σ max(0, vᵢ) nᵢnᵢᵀ, σ⁻ = Σ min(0, vᵢ) nᵢnᵢᵀ over the eigenpairs (vᵢ, nᵢ) of σ."""
+    vals, vecs = np.linalg.eigh(sigma)
+    outer = np.einsum("eki,eli->eikl", vecs, vecs)  # (m, 2 eigenpairs, 2, 2)
+    plus = np.einsum("ei,eikl->ekl", np.maximum(vals, 0.0), outer)
+    minus = np.einsum("ei,eikl->ekl", np.minimum(vals, 0.0), outer)
+    return plus, minus
+
+
+def barycentric_matrices(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """β = [[x₁ x₂ x₃], [y₁ y₂ y₃], [1 1 1]]⁻¹ per triangle, (m, 3, 3): row i holds the
+    coefficients of corner i's linear shape function (paper eq. 6)."""
+    p = points[tris]  # (m, 3, 2)
+    M = np.concatenate([np.transpose(p, (0, 2, 1)), np.ones((len(tris), 1, 3))], axis=1)
+    return np.linalg.inv(M)
+
+
+def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarray, sigma: np.ndarray,
+                 volume: np.ndarray) -> np.ndarray:
+    """Forces (N) that the element stress exerts on each corner (paper eq. 6–7):
+    fᵢ = −(s/2) Σⱼ pⱼ Σₖ Σₗ βⱼₗ βᵢₖ σₖₗ, with β from the reference positions of the step's solve,
+    p the deformed positions and s the element volume (m³).
+
+    ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (m, 2, 2) Pa; volume: (m,) m³.
+    Returns (m, 3, 2).
+    """
+    beta = barycentric_matrices(ref_points, tris)[:, :, :2]  # spatial columns only
+    p = cur_points[tris]
+    return -0.5 * volume[:, None, None] * np.einsum("ejd,ejl,eik,ekl->eid", p, beta, beta, sigma)
+
+
+def _scatter(tris: np.ndarray, values: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Sum per-corner values (m, 3, ...) onto nodes: (n_nodes, ...)."""
+    flat = values.reshape(tris.size, -1)
+    idx = tris.ravel()
+    out = np.stack([np.bincount(idx, weights=flat[:, c], minlength=n_nodes) for c in range(flat.shape[1])], -1)
+    return out.reshape((n_nodes,) + values.shape[2:])
+
+
+def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray, n_nodes: int
+                      ) -> np.ndarray:
+    """(n, 2, 2) separation tensor per node (paper eq. 8), in N:
+    ζ = ½ (−m(F⁺) + Σₑ m(f⁺ₑ) + m(F⁻) − Σₑ m(f⁻ₑ)), F± = Σₑ f±ₑ over the elements at the node."""
+    F_plus = _scatter(tris, f_plus, n_nodes)
+    F_minus = _scatter(tris, f_minus, n_nodes)
+    sum_m_plus = _scatter(tris, outer_over_norm(f_plus), n_nodes)
+    sum_m_minus = _scatter(tris, outer_over_norm(f_minus), n_nodes)
+    return 0.5 * (-outer_over_norm(F_plus) + sum_m_plus + outer_over_norm(F_minus) - sum_m_minus)
+
+
+def principal_max(tensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest eigenvalue (k,) and its unit eigenvector (k, 2) of symmetric (k, 2, 2) tensors."""
+    vals, vecs = np.linalg.eigh(tensors)
+    return vals[:, 1], vecs[:, :, 1]
+
+
+@dataclass(frozen=True)
+class Break:
+    """The node that breaks this step: its index, the eigenvalue (N) and the crack direction
+    (unit (2,), perpendicular to the eigenvector, in current coordinates)."""
+
+    node: int
+    eigenvalue: float
+    direction: np.ndarray
+
+
+def select_break(zeta: np.ndarray, toughness: float, eligible: np.ndarray | None = None) -> Break | None:
+    """The node whose largest separation eigenvalue exceeds τ and is the largest of all such nodes
+    (paper §3.2.4), or None. Ties go to the lowest index. zeta: (n, 2, 2); eligible: (n,) bool."""
+    lam, vec = principal_max(zeta)
+    if eligible is not None:
+        lam = np.where(eligible, lam, -np.inf)
+    node = int(np.argmax(lam))
+    if not lam[node] > toughness:
+        return None
+    e = vec[node]
+    return Break(node=node, eigenvalue=float(lam[node]), direction=np.array([-e[1], e[0]]))

@@ -1,0 +1,140 @@
+"""The sheet's triangle mesh: an immutable bundle of arrays, its generators and topology queries.
+
+Rest positions are sheet coordinates in metres (origin at the lower-left corner); current positions
+move with the permanent displacement of every step. Duplicated nodes (crack sides) share the rest
+position and the `origin` group of the node they were copied from. Operations return new meshes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+from .tolerances import TOL
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A 2D triangle mesh.
+
+    rest:   (n, 2) float64, rest positions (m).
+    pos:    (n, 2) float64, current positions (m).
+    tris:   (m, 3) int64, counter-clockwise vertex indices.
+    origin: (n,) int64, rest-point group: copies of a duplicated node share the group of the original.
+    """
+
+    rest: np.ndarray
+    pos: np.ndarray
+    tris: np.ndarray
+    origin: np.ndarray
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.rest.shape[0])
+
+    @property
+    def n_tris(self) -> int:
+        return int(self.tris.shape[0])
+
+    def with_(self, **changes) -> "Mesh":
+        """A copy with some arrays replaced."""
+        return replace(self, **changes)
+
+
+def make_mesh(points: np.ndarray, tris: np.ndarray) -> Mesh:
+    """An unloaded mesh (current = rest) from (n, 2) points and (m, 3) triangles, oriented CCW."""
+    points = np.asarray(points, dtype=np.float64)
+    tris = np.asarray(tris, dtype=np.int64)
+    area = signed_areas(points, tris)
+    tris = np.where((area < 0)[:, None], tris[:, [0, 2, 1]], tris)
+    return Mesh(rest=points.copy(), pos=points.copy(), tris=tris, origin=np.arange(len(points), dtype=np.int64))
+
+
+def grid_shape(width: float, height: float, resolution: int) -> tuple[int, int]:
+    """Cells (nx, ny) for `resolution` cells along the longer side, cells as square as possible."""
+    if width >= height:
+        return resolution, max(1, round(resolution * height / width))
+    return max(1, round(resolution * width / height)), resolution
+
+
+def _grid_points(width: float, height: float, nx: int, ny: int) -> np.ndarray:
+    xs = np.linspace(0.0, width, nx + 1)
+    ys = np.linspace(0.0, height, ny + 1)
+    X, Y = np.meshgrid(xs, ys, indexing="xy")
+    return np.column_stack([X.ravel(), Y.ravel()])
+
+
+def grid_mesh(width: float, height: float, resolution: int) -> Mesh:
+    """Square cells with alternating diagonals (a union-jack pattern, no preferred direction)."""
+    nx, ny = grid_shape(width, height, resolution)
+    points = _grid_points(width, height, nx, ny)
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
+    i, j = i.ravel(), j.ravel()
+    v00 = j * (nx + 1) + i
+    v10, v01, v11 = v00 + 1, v00 + nx + 1, v00 + nx + 2
+    flip = (i + j) % 2 == 1
+    t1 = np.where(flip[:, None], np.column_stack([v00, v10, v01]), np.column_stack([v00, v10, v11]))
+    t2 = np.where(flip[:, None], np.column_stack([v10, v11, v01]), np.column_stack([v00, v11, v01]))
+    return make_mesh(points, np.concatenate([t1, t2]))
+
+
+def jittered_mesh(width: float, height: float, resolution: int, jitter: float,
+                  rng: np.random.Generator) -> Mesh:
+    """Delaunay triangulation of grid points moved by up to `jitter` cells (boundary points slide
+    along their edge only, corners stay), so cracks do not follow grid lines."""
+    nx, ny = grid_shape(width, height, resolution)
+    points = _grid_points(width, height, nx, ny)
+    h = np.array([width / nx, height / ny])
+    offset = rng.uniform(-jitter, jitter, size=points.shape) * h
+    on_x = np.isclose(points[:, 0], 0.0) | np.isclose(points[:, 0], width)
+    on_y = np.isclose(points[:, 1], 0.0) | np.isclose(points[:, 1], height)
+    offset[on_x, 0] = 0.0
+    offset[on_y, 1] = 0.0
+    points = points + offset
+    tri = Delaunay(points, qhull_options="Qbb Qc Qz Q12")
+    tris = tri.simplices.astype(np.int64)
+    area = np.abs(signed_areas(points, tris))
+    tris = tris[area > TOL.min_area_fraction * area.mean()]
+    return make_mesh(points, tris)
+
+
+def signed_areas(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """(m,) signed triangle areas (positive for counter-clockwise) of (n, 2) points."""
+    p0, p1, p2 = points[tris[:, 0]], points[tris[:, 1]], points[tris[:, 2]]
+    e1, e2 = p1 - p0, p2 - p0
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def half_edges(tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3m, 2) directed edges (a, b) in triangle order, and (3m,) owning triangle index."""
+    he = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    owner = np.tile(np.arange(len(tris)), 3)
+    return he, owner
+
+
+def boundary_half_edges(tris: np.ndarray) -> np.ndarray:
+    """(k, 2) directed half-edges with no opposite half-edge: the mesh boundary, cracks included."""
+    he, _ = half_edges(tris)
+    n = int(tris.max()) + 1 if len(tris) else 0
+    key = he[:, 0] * n + he[:, 1]
+    rev = he[:, 1] * n + he[:, 0]
+    return he[~np.isin(key, rev)]
+
+
+def components(n_nodes: int, tris: np.ndarray) -> tuple[int, np.ndarray]:
+    """Connected components through shared triangles: (count, (n,) label per node)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    a = np.concatenate([tris[:, 0], tris[:, 1], tris[:, 2]])
+    b = np.concatenate([tris[:, 1], tris[:, 2], tris[:, 0]])
+    g = coo_matrix((np.ones(len(a)), (a, b)), shape=(n_nodes, n_nodes))
+    return connected_components(g, directed=False)
+
+
+def nearest_node(points: np.ndarray, at: tuple[float, float]) -> tuple[int, float]:
+    """Index of the node of (n, 2) `points` nearest `at` and its distance (ties: lowest index)."""
+    d = np.hypot(points[:, 0] - at[0], points[:, 1] - at[1])
+    i = int(np.argmin(d))
+    return i, float(d[i])

@@ -1,0 +1,345 @@
+"""The scene file: the one place a TOML shot description is parsed, validated and given defaults.
+
+Every key is declared once below (`SECTIONS`) with its type, default, unit and allowed range; the
+README's key table is generated from the same declarations (`python -m pipeline keys`). Unknown
+keys, wrong types and out-of-range values raise `SceneError` naming the file, the key path and what
+was expected. The result is a tree of frozen dataclasses shared by every stage.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message is one line for the user."""
+
+
+# --- key declarations ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Key:
+    """One scene key: its TOML name, type, default, unit, help text and range check."""
+
+    name: str
+    kind: str  # "float", "int", "str", "vec2", "vec3", "bool"
+    default: Any
+    unit: str
+    doc: str
+    check: Callable[[Any], bool] | None = None
+    expected: str = ""  # what the check wants, for the error message
+    choices: tuple[str, ...] = ()
+    optional: bool = False  # default None means "derived" (documented in doc)
+
+
+def _positive(v: Any) -> bool:
+    return v > 0
+
+
+def _non_negative(v: Any) -> bool:
+    return v >= 0
+
+
+def _unit_interval(v: Any) -> bool:
+    return 0.0 <= v <= 1.0
+
+
+def _rgb_unit(v: Any) -> bool:
+    return all(0.0 <= c <= 1.0 for c in v)
+
+
+def _rgb_nonneg(v: Any) -> bool:
+    return all(c >= 0.0 for c in v)
+
+
+SHEET_KEYS = (
+    Key("width", "float", 0.297, "m", "sheet size along x (A4 landscape)", _positive, "> 0"),
+    Key("height", "float", 0.210, "m", "sheet size along y", _positive, "> 0"),
+    Key("resolution", "int", 24, "cells", "mesh cells along the longer side",
+        lambda v: 2 <= v <= 4000, "2 ≤ resolution ≤ 4000"),
+    Key("mesh", "str", "grid", "", "\"grid\": square cells with alternating diagonals; "
+        "\"jittered\": Delaunay triangulation of jittered grid points (cracks do not follow grid lines)",
+        choices=("grid", "jittered")),
+    Key("jitter", "float", 0.3, "cell", "\"jittered\" only: largest point offset as a fraction of the cell size",
+        lambda v: 0.0 <= v <= 0.45, "0 ≤ jitter ≤ 0.45"),
+)
+
+MATERIAL_KEYS = (
+    Key("youngs_modulus", "float", 4.0e9, "Pa", "Young's modulus E (office paper 2–6 GPa)", _positive, "E > 0"),
+    Key("poisson_ratio", "float", 0.3, "", "Poisson ratio ν",
+        lambda v: 0.0 <= v < 0.5, "0 ≤ ν < 0.5"),
+    Key("thickness", "float", 1.0e-4, "m", "sheet thickness (office paper ≈ 0.1 mm)", _positive, "> 0"),
+    Key("toughness", "float", 1.0, "N", "τ: a node breaks when the largest eigenvalue of its separation "
+        "tensor exceeds τ (paper §3.2.4)", _positive, "τ > 0"),
+    Key("model", "str", "cst", "", "\"cst\": linear constant-strain triangles in plane stress; "
+        "\"truss\": the paper's model, every triangle edge a bar with k = EA/l", choices=("cst", "truss")),
+)
+
+SIMULATION_KEYS = (
+    Key("steps", "int", 40, "", "number of steps; step 0 is the unloaded sheet, so steps + 1 meshes are written",
+        lambda v: 0 <= v <= 100000, "0 ≤ steps ≤ 100000"),
+    Key("seed", "int", 0, "", "the one seed behind all randomness (jittered mesh, crack noise, render sampler)",
+        lambda v: 0 <= v < 2**32, "0 ≤ seed < 2^32"),
+)
+
+TEXTURE_KEYS = (
+    Key("fringe_width", "float", 2.0e-3, "m", "width of the torn-edge strip on each side of a crack "
+        "(paper fibres are 1–5 mm long)", _positive, "> 0"),
+    Key("texel_size", "float", 25.0e-6, "m", "physical size of one alpha-map texel (≈ a fibre's width)",
+        _positive, "> 0"),
+    Key("octaves", "int", 5, "", "turbulence octaves n (paper eq. 9); octaves finer than 2 texels are dropped",
+        lambda v: 1 <= v <= 16, "1 ≤ octaves ≤ 16"),
+    Key("noise_scale", "float", 4.0e-3, "m", "period of the coarsest noise octave along the crack",
+        _positive, "> 0"),
+    Key("fibre_amount", "float", 0.5, "", "strength of the fine fibre strands leaving the torn outline (0: none)",
+        _unit_interval, "0 ≤ fibre_amount ≤ 1"),
+    Key("seed_offset", "int", 0, "", "added to [simulation].seed for the crack noise",
+        lambda v: 0 <= v < 2**31, "0 ≤ seed_offset < 2^31"),
+)
+
+RENDER_KEYS = (
+    Key("width", "int", 640, "px", "image width", lambda v: 1 <= v <= 16384, "1 ≤ width ≤ 16384"),
+    Key("height", "int", 480, "px", "image height", lambda v: 1 <= v <= 16384, "1 ≤ height ≤ 16384"),
+    Key("spp", "int", 64, "", "samples per pixel", lambda v: 1 <= v <= 65536, "1 ≤ spp ≤ 65536"),
+    Key("variant", "str", "auto", "", "Mitsuba variant; \"auto\" tries cuda_ad_rgb, then llvm_ad_rgb, then "
+        "scalar_rgb (the TEARSHEET_VARIANT environment variable overrides)",
+        choices=("auto", "cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")),
+    Key("fov", "float", 35.0, "deg", "horizontal field of view of the perspective camera",
+        lambda v: 1.0 <= v <= 170.0, "1 ≤ fov ≤ 170"),
+    Key("camera_position", "vec3", None, "m", "camera position in sheet coordinates (z towards the viewer); "
+        "default: in front of the sheet's centre, far enough to frame it", optional=True),
+    Key("camera_target", "vec3", None, "m", "point the camera looks at; default: the sheet's centre",
+        optional=True),
+    Key("key_light", "float", 3.0, "W/(m²·sr)", "radiance of the area light in front of the sheet",
+        _non_negative, "≥ 0"),
+    Key("back_light", "float", 2.0, "W/(m²·sr)", "radiance of the area light behind the sheet (shows translucency)",
+        _non_negative, "≥ 0"),
+    Key("reflectance", "vec3", (0.76, 0.75, 0.72), "", "diffuse reflectance R of the paper, linear RGB",
+        _rgb_unit, "each channel in [0, 1]"),
+    Key("transmittance", "vec3", (0.21, 0.19, 0.16), "", "diffuse transmittance T of the paper, linear RGB "
+        "(R + T ≤ 1 per channel)", _rgb_unit, "each channel in [0, 1]"),
+    Key("background", "vec3", (0.18, 0.18, 0.18), "", "radiance of the environment seen behind the sheet, linear RGB",
+        _rgb_nonneg, "each channel ≥ 0"),
+)
+
+SECTIONS: dict[str, tuple[Key, ...]] = {
+    "sheet": SHEET_KEYS,
+    "material": MATERIAL_KEYS,
+    "simulation": SIMULATION_KEYS,
+    "texture": TEXTURE_KEYS,
+    "render": RENDER_KEYS,
+}
+
+
+# --- the parsed scene ---------------------------------------------------------------------------
+
+def _section_class(name: str, keys: tuple[Key, ...]) -> type:
+    fields = [(k.name, Any, field(default=k.default)) for k in keys]
+    return dataclasses.make_dataclass(name, fields, frozen=True)
+
+
+Sheet = _section_class("Sheet", SHEET_KEYS)
+Material = _section_class("Material", MATERIAL_KEYS)
+Simulation = _section_class("Simulation", SIMULATION_KEYS)
+Texture = _section_class("Texture", TEXTURE_KEYS)
+Render = _section_class("Render", RENDER_KEYS)
+_SECTION_CLASSES = {"sheet": Sheet, "material": Material, "simulation": Simulation,
+                    "texture": Texture, "render": Render}
+
+
+@dataclass(frozen=True)
+class FixedPoint:
+    """A fixed (Dirichlet) point; `at` in sheet coordinates (m), snapped to the nearest node."""
+
+    at: tuple[float, float]
+    key: str  # key path for messages, e.g. "[[loads.fixed]][1]"
+
+
+@dataclass(frozen=True)
+class ForcePoint:
+    """A point force (N) applied every step at the node nearest `at` (m)."""
+
+    at: tuple[float, float]
+    force: tuple[float, float]
+    key: str
+
+
+@dataclass(frozen=True)
+class Loads:
+    fixed: tuple[FixedPoint, ...]
+    force: tuple[ForcePoint, ...]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. `digest` is the SHA-256 of the file's bytes (recorded in outputs)."""
+
+    path: str
+    name: str
+    digest: str
+    sheet: Any
+    material: Any
+    loads: Loads
+    simulation: Any
+    texture: Any
+    render: Any
+
+    def error(self, key: str, message: str) -> SceneError:
+        """A SceneError about `key` of this scene file."""
+        return SceneError(f"{self.path}: {key}: {message}")
+
+
+# --- parsing ------------------------------------------------------------------------------------
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return repr(v)
+
+
+def _coerce(path: str, keypath: str, key: Key, value: Any) -> Any:
+    def bad(expected: str) -> SceneError:
+        return SceneError(f"{path}: {keypath} = {_fmt(value)}, expected {expected}")
+
+    def is_number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if key.kind == "float":
+        if not is_number(value) or not math.isfinite(value):
+            raise bad("a number" + (f" ({key.unit})" if key.unit else ""))
+        value = float(value)
+    elif key.kind == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise bad("an integer")
+    elif key.kind == "bool":
+        if not isinstance(value, bool):
+            raise bad("true or false")
+    elif key.kind == "str":
+        if not isinstance(value, str):
+            raise bad("a string" + (f": one of {', '.join(key.choices)}" if key.choices else ""))
+        if key.choices and value not in key.choices:
+            raise bad("one of " + ", ".join(f'"{c}"' for c in key.choices))
+    elif key.kind in ("vec2", "vec3"):
+        n = 2 if key.kind == "vec2" else 3
+        if (not isinstance(value, list) or len(value) != n
+                or not all(is_number(x) and math.isfinite(x) for x in value)):
+            raise bad(f"a list of {n} numbers")
+        value = tuple(float(x) for x in value)
+    if key.check is not None and not key.check(value):
+        raise bad(key.expected)
+    return value
+
+
+def _parse_section(path: str, name: str, table: Any) -> Any:
+    keys = SECTIONS[name]
+    if not isinstance(table, dict):
+        raise SceneError(f"{path}: [{name}] must be a table")
+    known = {k.name: k for k in keys}
+    for k in table:
+        if k not in known:
+            raise SceneError(f"{path}: [{name}].{k}: unknown key (known: {', '.join(known)})")
+    values = {k.name: _coerce(path, f"[{name}].{k.name}", k, table[k.name])
+              for k in keys if k.name in table}
+    return _SECTION_CLASSES[name](**values)
+
+
+def _parse_point(path: str, keypath: str, value: Any, sheet: Any) -> tuple[float, float]:
+    p = _coerce(path, keypath, Key("at", "vec2", None, "m", ""), value)
+    if not (0.0 <= p[0] <= sheet.width and 0.0 <= p[1] <= sheet.height):
+        raise SceneError(f"{path}: {keypath} = {_fmt(list(p))}, expected a point on the sheet "
+                         f"[0, {sheet.width:g}] × [0, {sheet.height:g}] m")
+    return p
+
+
+def _parse_loads(path: str, table: Any, sheet: Any) -> Loads:
+    if not isinstance(table, dict):
+        raise SceneError(f"{path}: [loads] must be a table with [[loads.fixed]] and [[loads.force]] entries")
+    for k in table:
+        if k not in ("fixed", "force"):
+            raise SceneError(f"{path}: [loads].{k}: unknown key (known: fixed, force)")
+    fixed, force = [], []
+    for kind, allowed in (("fixed", ("at",)), ("force", ("at", "force"))):
+        entries = table.get(kind, [])
+        if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+            raise SceneError(f"{path}: [loads].{kind} must be an array of tables ([[loads.{kind}]])")
+        for i, e in enumerate(entries, start=1):
+            where = f"[[loads.{kind}]][{i}]"
+            for k in e:
+                if k not in allowed:
+                    raise SceneError(f"{path}: {where}.{k}: unknown key (known: {', '.join(allowed)})")
+            for k in allowed:
+                if k not in e:
+                    raise SceneError(f"{path}: {where}.{k}: missing, expected {'[x, y] in m' if k == 'at' else '[fx, fy] in N'}")
+            at = _parse_point(path, f"{where}.at", e["at"], sheet)
+            if kind == "fixed":
+                fixed.append(FixedPoint(at, where))
+            else:
+                f = _coerce(path, f"{where}.force", Key("force", "vec2", None, "N", ""), e["force"])
+                force.append(ForcePoint(at, f, where))
+    if len(fixed) < 2:
+        raise SceneError(f"{path}: [[loads.fixed]]: {len(fixed)} fixed point(s), expected at least 2 "
+                         "to remove the sheet's rigid motion")
+    return Loads(tuple(fixed), tuple(force))
+
+
+def parse_scene(text: str, path: str = "<scene>") -> Scene:
+    """Parse and validate scene TOML `text`; `path` is used in messages and for the scene name."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    allowed = set(SECTIONS) | {"loads"}
+    for k in doc:
+        if k not in allowed:
+            raise SceneError(f"{path}: [{k}]: unknown section (known: {', '.join(sorted(allowed))})")
+    parts = {name: _parse_section(path, name, doc.get(name, {})) for name in SECTIONS}
+    if "loads" not in doc:
+        raise SceneError(f"{path}: [loads]: missing, expected [[loads.fixed]] (at least 2) and [[loads.force]] entries")
+    loads = _parse_loads(path, doc["loads"], parts["sheet"])
+    r = parts["render"]
+    for c in range(3):
+        if r.reflectance[c] + r.transmittance[c] > 1.0:
+            raise SceneError(f"{path}: [render].transmittance = {_fmt(list(r.transmittance))}, expected "
+                             f"reflectance + transmittance ≤ 1 per channel (channel {c} sums to "
+                             f"{r.reflectance[c] + r.transmittance[c]:g})")
+    return Scene(path=path, name=Path(path).stem, digest=hashlib.sha256(text.encode()).hexdigest(),
+                 loads=loads, **parts)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate the scene file at `path` (raises SceneError)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SceneError(f"{path}: no such scene file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"{path}: cannot read: {exc}") from None
+    return parse_scene(text, str(path))
+
+
+def key_table_markdown() -> str:
+    """The README's table of every scene key, generated from the declarations above."""
+    rows = ["| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
+    for section, keys in SECTIONS.items():
+        for k in keys:
+            default = "derived" if k.default is None else _fmt(k.default)
+            allowed = f" Allowed: {k.expected}." if k.expected else ""
+            rows.append(f"| `[{section}] {k.name}` | {k.kind} | `{default}` | {k.unit} | {k.doc}.{allowed} |")
+    rows.append("| `[[loads.fixed]] at` | vec2 | (at least 2 required) | m | a fixed point, snapped to the "
+                "nearest node (the snap distance is printed). Must be on the sheet. |")
+    rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 | (none) | m, N | a constant force applied every "
+                "step at the node nearest `at`; not on a fixed node. |")
+    return "\n".join(rows)
