@@ -30,10 +30,15 @@ class Crack:
 
 @dataclass(frozen=True)
 class CrackSides:
-    """Sides of a crack in one mesh: (k,) vertex indices left and right of the polyline."""
+    """Sides of a crack in one mesh: (k,) vertex indices left and right of the polyline, and the
+    (k − 1, 2) vertex pairs of each crack edge on either side, in increasing s. The pairs are the
+    exact mesh edges; the per-point lists take the copy of the following edge, and differ from the
+    pairs only where another crack has split a point of this one into two copies."""
 
     left: np.ndarray
     right: np.ndarray
+    left_edges: np.ndarray
+    right_edges: np.ndarray
 
     def tips(self) -> tuple[bool, bool]:
         return bool(self.left[0] == self.right[0]), bool(self.left[-1] == self.right[-1])
@@ -100,7 +105,7 @@ def sides(crack: Crack, mesh: Mesh) -> CrackSides:
     bwd = lookup(g[1:], g[:-1])  # right side
     left = np.concatenate([fwd[:, 0], fwd[-1:, 1]])
     right = np.concatenate([bwd[:, 1], bwd[-1:, 0]])
-    return CrackSides(left=left, right=right)
+    return CrackSides(left=left, right=right, left_edges=fwd.copy(), right_edges=bwd[:, ::-1].copy())
 
 
 def crack_record(crack: Crack, mesh: Mesh) -> dict:
@@ -113,5 +118,6 @@ def crack_record(crack: Crack, mesh: Mesh) -> dict:
         "s": [float(x) for x in crack.s],
         "rest": [[float(x), float(y)] for x, y in mesh.rest[list(crack.groups)]],
         "sides": [[int(v) for v in sd.left], [int(v) for v in sd.right]],
+        "side_edges": [sd.left_edges.tolist(), sd.right_edges.tolist()],
         "tips": [tips[0], tips[1]],
     }

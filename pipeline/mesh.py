@@ -138,3 +138,38 @@ def nearest_node(points: np.ndarray, at: tuple[float, float]) -> tuple[int, floa
     d = np.hypot(points[:, 0] - at[0], points[:, 1] - at[1])
     i = int(np.argmin(d))
     return i, float(d[i])
+
+
+def mesh_problems(mesh: Mesh, min_area: float | None = None) -> list[str]:
+    """What is wrong with `mesh` (empty if valid): triangles not positively oriented or below
+    `min_area` (m², default TOL.min_area_fraction × mean rest area) in rest or current
+    configuration, edges in more than two triangles, unused vertices, bad indices, non-finite
+    positions, copies of one rest point with different rest coordinates."""
+    problems = []
+    n, t = mesh.n_nodes, mesh.tris
+    if t.size and (t.min() < 0 or t.max() >= n):
+        return [f"triangle indices outside [0, {n})"]
+    if not (np.isfinite(mesh.rest).all() and np.isfinite(mesh.pos).all()):
+        problems.append("non-finite vertex positions")
+    rest_area = signed_areas(mesh.rest, t)
+    if min_area is None:
+        min_area = TOL.min_area_fraction * float(np.abs(rest_area).mean())
+    for name, pts in (("rest", mesh.rest), ("current", mesh.pos)):
+        bad = np.flatnonzero(signed_areas(pts, t) <= min_area)
+        if len(bad):
+            problems.append(f"{len(bad)} triangle(s) inverted or degenerate in {name} configuration, e.g. {bad[:5].tolist()}")
+    edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    if (counts > 2).any():
+        problems.append(f"{int((counts > 2).sum())} edge(s) in more than two triangles")
+    he, _ = half_edges(t)
+    _, hcounts = np.unique(he, axis=0, return_counts=True)
+    if (hcounts > 1).any():
+        problems.append(f"{int((hcounts > 1).sum())} directed edge(s) used twice (inconsistent orientation)")
+    used = np.zeros(n, dtype=bool)
+    used[t.ravel()] = True
+    if not used.all():
+        problems.append(f"{int((~used).sum())} unused vertex/vertices, e.g. {np.flatnonzero(~used)[:5].tolist()}")
+    if not np.array_equal(mesh.rest[mesh.origin], mesh.rest):
+        problems.append("vertex copies whose rest position differs from their origin's")
+    return problems

@@ -292,3 +292,15 @@ def break_node(mesh: Mesh, node: int, direction: np.ndarray) -> BreakResult | No
     m, pa, pb, w = ed.result()
     cuts = tuple(Cut(start=node, end=e, end_split=s) for e, s in zip(ends, split_ends))
     return BreakResult(mesh=m, cuts=cuts, parent_a=pa, parent_b=pb, weight=w)
+
+
+def extend_by_parents(values: np.ndarray, result: BreakResult) -> np.ndarray:
+    """Per-vertex `values` (n_old, ...) extended to the vertices a break appended, each interpolated
+    from its parents in order (a parent may itself be new). Booleans take the AND of the parents."""
+    out = list(values)
+    for a, b, w in zip(result.parent_a, result.parent_b, result.weight):
+        if values.dtype == bool:
+            out.append(out[a] and out[b])
+        else:
+            out.append((1.0 - w) * out[a] + w * out[b])
+    return np.array(out, dtype=values.dtype).reshape((len(out),) + values.shape[1:])

@@ -25,7 +25,7 @@ from .fileio import write_bytes, write_json
 from .fracture import Break, nodal_forces, principal_max, select_break, separation_tensor, split_stress
 from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
 from .plyio import ply_bytes
-from .remesh import break_node
+from .remesh import break_node, extend_by_parents
 from .scene import Scene
 
 
@@ -142,10 +142,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         if result is None:
             brk = None
         else:
-            pa, pb, w = result.parent_a, result.parent_b, result.weight
-            zeta_max = np.concatenate([zeta_max, (1 - w) * zeta_max[pa] + w * zeta_max[pb]])
-            sigma_max = np.concatenate([sigma_max, (1 - w) * sigma_max[pa] + w * sigma_max[pb]])
-            fixed = np.concatenate([fixed, fixed[pa] & fixed[pb]])
+            zeta_max = extend_by_parents(zeta_max, result)
+            sigma_max = extend_by_parents(sigma_max, result)
+            fixed = extend_by_parents(fixed, result)
             moved = result.mesh
             cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
     t3 = time.perf_counter()

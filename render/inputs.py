@@ -1,0 +1,142 @@
+"""Reading one step's render inputs from the build folder: the sheet mesh (the texture stage's
+`sheet.ply` when it made one, else the simulation's `sim/step_NNNN.ply`) and the torn-edge ribbons
+with their alpha maps, as listed by `tex/step_NNNN/manifest.json`. No Mitsuba here: plain arrays."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.exrio import ExrError, read_exr
+from pipeline.plyio import PlyError, read_ply
+
+from .errors import RenderError
+
+
+@dataclass(frozen=True)
+class MeshData:
+    """A triangle mesh: `positions` (n, 3) float32 m, `uv` (n, 2) float32, `faces` (m, 3) uint32."""
+
+    name: str
+    positions: np.ndarray
+    uv: np.ndarray
+    faces: np.ndarray
+
+
+@dataclass(frozen=True)
+class Ribbon:
+    """A torn-edge strip: its mesh and alpha map (nv, nu) float32, row 0 ↔ v ≈ 0, column 0 ↔ u ≈ 0."""
+
+    crack: int
+    side: int
+    mesh: MeshData
+    alpha: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepInputs:
+    """Everything one frame shows: the sheet and its ribbons; `files` lists what was read."""
+
+    step: int
+    sheet: MeshData
+    ribbons: tuple[Ribbon, ...]
+    files: tuple[str, ...]
+
+
+def sim_mesh_path(out: Path, step: int) -> Path:
+    return Path(out) / "sim" / f"step_{step:04d}.ply"
+
+
+def tex_dir(out: Path, step: int) -> Path:
+    return Path(out) / "tex" / f"step_{step:04d}"
+
+
+def read_mesh(path: Path, name: str) -> MeshData:
+    """A PLY with float vertex fields x y z u v and triangles (RenderError when unusable)."""
+    try:
+        fields, faces = read_ply(path)
+    except FileNotFoundError:
+        raise RenderError(f"{path}: missing") from None
+    except PlyError as exc:
+        raise RenderError(str(exc)) from None
+    missing = [k for k in ("x", "y", "z", "u", "v") if k not in fields]
+    if missing:
+        raise RenderError(f"{path}: vertex fields {', '.join(missing)} missing (need x y z u v)")
+    n = len(fields["x"])
+    if n == 0 or len(faces) == 0:
+        raise RenderError(f"{path}: empty mesh ({n} vertices, {len(faces)} faces)")
+    if faces.min() < 0 or faces.max() >= n:
+        raise RenderError(f"{path}: face indices outside 0..{n - 1}")
+    positions = np.stack([fields[k] for k in ("x", "y", "z")], axis=1).astype(np.float32)
+    uv = np.stack([fields["u"], fields["v"]], axis=1).astype(np.float32)
+    if not (np.isfinite(positions).all() and np.isfinite(uv).all()):
+        raise RenderError(f"{path}: non-finite vertex positions or texture coordinates")
+    return MeshData(name, positions, uv, faces.astype(np.uint32))
+
+
+def read_alpha(path: Path, texels: tuple[int, int]) -> np.ndarray:
+    """The single-channel ("Y") alpha map at `path`, checked against `texels` = (nu, nv)."""
+    try:
+        channels, _ = read_exr(path)
+    except ExrError as exc:
+        raise RenderError(str(exc)) from None
+    if "Y" not in channels:
+        raise RenderError(f"{path}: no \"Y\" channel (has {', '.join(sorted(channels))})")
+    alpha = np.asarray(channels["Y"], dtype=np.float32)
+    nu, nv = texels
+    if alpha.shape != (nv, nu):
+        raise RenderError(f"{path}: alpha map is {alpha.shape[1]}x{alpha.shape[0]} texels, manifest says {nu}x{nv}")
+    if not np.isfinite(alpha).all():
+        raise RenderError(f"{path}: non-finite alpha values")
+    return np.clip(alpha, 0.0, 1.0)
+
+
+def _manifest_entry(path: Path, entry: object, i: int) -> tuple[int, int, str, str, tuple[int, int]]:
+    try:
+        crack, side = int(entry["crack"]), int(entry["side"])
+        mesh, alpha = str(entry["mesh"]), str(entry["alpha"])
+        nu, nv = (int(x) for x in entry["texels"])
+    except (TypeError, KeyError, ValueError) as exc:
+        raise RenderError(f"{path}: ribbons[{i}]: malformed entry ({type(exc).__name__}: {exc})") from None
+    if nu < 1 or nv < 1:
+        raise RenderError(f"{path}: ribbons[{i}].texels = [{nu}, {nv}], expected positive sizes")
+    return crack, side, mesh, alpha, (nu, nv)
+
+
+def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> StepInputs:
+    """Read step `step` from build folder `out`. With `scene_digest`, a texture set baked from
+    another version of the scene file is an error (stale inputs)."""
+    folder = tex_dir(Path(out), step)
+    manifest_path = folder / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise RenderError(f"{manifest_path}: missing; bake it first with "
+                          f"`python -m pipeline texture SCENE --step {step}`") from None
+    except (OSError, ValueError) as exc:
+        raise RenderError(f"{manifest_path}: cannot read ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise RenderError(f"{manifest_path}: expected a JSON object")
+    if manifest.get("step") != step:
+        raise RenderError(f"{manifest_path}: step = {manifest.get('step')!r}, expected {step}")
+    if scene_digest is not None and manifest.get("scene_digest") != scene_digest:
+        raise RenderError(f"{manifest_path}: baked from another version of the scene file "
+                          "(scene_digest differs); re-run the texture stage")
+    files = [str(manifest_path)]
+    sheet_name = manifest.get("sheet")
+    sheet_path = folder / sheet_name if sheet_name else sim_mesh_path(Path(out), step)
+    sheet = read_mesh(sheet_path, "sheet")
+    files.append(str(sheet_path))
+    ribbons = []
+    entries = manifest.get("ribbons") or []
+    if not isinstance(entries, list):
+        raise RenderError(f"{manifest_path}: ribbons must be a list")
+    for i, entry in enumerate(entries):
+        crack, side, mesh_name, alpha_name, texels = _manifest_entry(manifest_path, entry, i)
+        mesh = read_mesh(folder / mesh_name, f"crack_{crack:04d}_side{side}")
+        alpha = read_alpha(folder / alpha_name, texels)
+        files += [str(folder / mesh_name), str(folder / alpha_name)]
+        ribbons.append(Ribbon(crack, side, mesh, alpha))
+    return StepInputs(step, sheet, tuple(ribbons), tuple(files))

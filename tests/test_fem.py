@@ -1,0 +1,99 @@
+"""FEM: patch tests (uniform tension is exact for CST, a bar is EA/l for the truss) and force balance."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.fem import (assemble, bar_stiffness, element_stress, solve_static, stiffness_matrix,
+                          truss_stiffness)
+from pipeline.mesh import boundary_half_edges, grid_mesh, jittered_mesh
+
+E, NU, T = 4.0e9, 0.3, 1.0e-4
+
+
+def _tension_loads(points, tris, length, traction):
+    """Consistent nodal forces (N) of a uniform x-traction (Pa) on the edge x = length."""
+    f = np.zeros(2 * len(points))
+    for a, b in boundary_half_edges(tris):
+        if np.isclose(points[a, 0], length) and np.isclose(points[b, 0], length):
+            half = 0.5 * traction * T * abs(points[b, 1] - points[a, 1])
+            f[2 * a] += half
+            f[2 * b] += half
+    return f
+
+
+@pytest.mark.parametrize("mesh_kind", ["grid", "jittered"])
+def test_patch_uniform_tension_is_exact(mesh_kind):
+    L, H, s = 0.2, 0.1, 2.0e6
+    mesh = grid_mesh(L, H, 10) if mesh_kind == "grid" else jittered_mesh(L, H, 10, 0.3, np.random.default_rng(3))
+    p, t = mesh.rest, mesh.tris
+    K = stiffness_matrix(p, t, "cst", E, NU, T)
+    f = _tension_loads(p, t, L, s)
+    prescribed = np.zeros(2 * len(p), dtype=bool)
+    prescribed[0::2] = np.isclose(p[:, 0], 0.0)  # u_x = 0 on the left edge
+    corner = int(np.flatnonzero(np.isclose(p[:, 0], 0.0) & np.isclose(p[:, 1], 0.0))[0])
+    prescribed[2 * corner + 1] = True  # u_y = 0 at the lower-left corner: Poisson contraction is free
+    u = solve_static(K, f, prescribed).reshape(-1, 2)
+    np.testing.assert_allclose(u[:, 0], s * p[:, 0] / E, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u[:, 1], -NU * s * p[:, 1] / E, rtol=0, atol=1e-12)
+    sigma = element_stress(p, t, u, E, NU)
+    np.testing.assert_allclose(sigma[:, 0, 0], s, rtol=1e-8)
+    np.testing.assert_allclose(sigma[:, 1, 1], 0.0, atol=1e-8 * s)
+    np.testing.assert_allclose(sigma[:, 0, 1], 0.0, atol=1e-8 * s)
+
+
+def test_single_bar_stretches_by_F_l_over_EA():
+    length, EA, F = 0.5, 3.0e5, 7.0
+    K = assemble(4, bar_stiffness(np.array([[0.1, 0.2]]), np.array([[0.1 + length, 0.2]]), np.array([EA])),
+                 np.array([[0, 1, 2, 3]]))
+    u = solve_static(K, np.array([0.0, 0.0, F, 0.0]), np.array([True, True, False, True]))
+    assert u[2] == pytest.approx(F * length / EA, rel=1e-12)
+
+
+def test_rotated_bar_is_stiff_only_along_its_axis():
+    a, b = np.array([[0.1, 0.2]]), np.array([[0.4, 0.6]])  # length 0.5 along n = (0.6, 0.8)
+    EA = 3.0e5
+    Kb = bar_stiffness(a, b, np.array([EA]))[0][2:, 2:]
+    n, perp = np.array([0.6, 0.8]), np.array([-0.8, 0.6])
+    np.testing.assert_allclose(Kb @ n, EA / 0.5 * n, rtol=1e-12)
+    np.testing.assert_allclose(Kb @ perp, 0.0, atol=1e-9)
+
+
+def test_truss_edge_stiffness_is_E_t_area_over_length_squared():
+    pts = np.array([[0.0, 0.0], [0.04, 0.0], [0.01, 0.03]])
+    tris = np.array([[0, 1, 2]])
+    Ke, dofs = truss_stiffness(pts, tris, E, T)
+    area = 0.5 * 0.04 * 0.03
+    for k, (i, j) in enumerate([(0, 1), (1, 2), (2, 0)]):
+        d = pts[j] - pts[i]
+        l2 = d @ d
+        n = d / np.sqrt(l2)
+        axial = n @ Ke[k][2:, 2:] @ n  # stiffness along the bar
+        assert axial == pytest.approx(E * T * area / l2, rel=1e-12)  # k = E A / l with A = t·area/l
+        assert list(dofs[k]) == [2 * i, 2 * i + 1, 2 * j, 2 * j + 1]
+
+
+@pytest.mark.parametrize("model", ["cst", "truss"])
+def test_reactions_cancel_applied_loads(model):
+    mesh = jittered_mesh(0.3, 0.2, 12, 0.3, np.random.default_rng(5))
+    p, t = mesh.rest, mesh.tris
+    K = stiffness_matrix(p, t, model, E, NU, T)
+    rng = np.random.default_rng(1)
+    f = np.zeros(2 * len(p))
+    loaded = rng.choice(len(p), 6, replace=False)
+    f[2 * loaded] = rng.normal(size=6)
+    f[2 * loaded + 1] = rng.normal(size=6)
+    fixed_nodes = np.flatnonzero(np.isclose(p[:, 1], 0.0))[:3]
+    f[2 * fixed_nodes] = f[2 * fixed_nodes + 1] = 0.0
+    prescribed = np.zeros(2 * len(p), dtype=bool)
+    prescribed[2 * fixed_nodes] = prescribed[2 * fixed_nodes + 1] = True
+    u = solve_static(K, f, prescribed)
+    r = (K @ u - f).reshape(-1, 2)
+    free = ~np.repeat(np.isin(np.arange(len(p)), fixed_nodes)[:, None], 2, axis=1)
+    assert np.abs(r[free]).max() < 1e-9 * np.abs(f).max()  # equilibrium at free nodes
+    total = r[fixed_nodes].sum(axis=0) + f.reshape(-1, 2).sum(axis=0)
+    assert np.allclose(total, 0.0, atol=1e-9)
+    def cross(a, b):
+        return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    moment = cross(p[fixed_nodes], r[fixed_nodes]).sum() + cross(p, f.reshape(-1, 2)).sum()
+    assert abs(moment) < 1e-9

@@ -1,0 +1,137 @@
+"""The simulation stage end to end: outputs, determinism, validity after every fracture, pieces."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline import simulate as sim
+from pipeline.cracks import sides
+from pipeline.mesh import components, mesh_problems, signed_areas
+from pipeline.plyio import read_ply
+from pipeline.scene import load_scene, parse_scene
+from tests.conftest import MINIMAL_SCENE, ROOT
+
+DEFAULT = ROOT / "scenes" / "default.toml"
+
+
+@pytest.fixture(scope="module")
+def default_run(tmp_path_factory):
+    """The default scene simulated twice into two folders through the CLI."""
+    from tests.conftest import run_cli
+    outs = [tmp_path_factory.mktemp(f"run{i}") for i in range(2)]
+    procs = [run_cli("pipeline", "simulate", str(DEFAULT), "--out", str(o), check=True) for o in outs]
+    return outs, procs
+
+
+def test_default_scene_writes_every_step_and_logs_each(default_run):
+    (out, _), (proc, _) = default_run
+    steps = load_scene(DEFAULT).simulation.steps
+    for k in range(steps + 1):
+        assert (out / "sim" / f"step_{k:04d}.ply").is_file()
+        assert (out / "sim" / f"step_{k:04d}.cracks.json").is_file()
+    assert not (out / "sim" / f"step_{steps + 1:04d}.ply").exists()
+    assert (out / "sim" / ".done").is_file()
+    for k in range(1, steps + 1):
+        assert f"step {k}/{steps}:" in proc.stdout
+    assert not list((out / "sim").glob("*.tmp"))
+
+
+def test_two_runs_give_byte_identical_files(default_run):
+    (a, b), _ = default_run
+    files = sorted(p.name for p in (a / "sim").iterdir())
+    assert files == sorted(p.name for p in (b / "sim").iterdir())
+    for name in files:
+        assert (a / "sim" / name).read_bytes() == (b / "sim" / name).read_bytes(), name
+
+
+def test_default_scene_tears_visibly(default_run):
+    (out, _), _ = default_run
+    steps = load_scene(DEFAULT).simulation.steps
+    fields, faces = read_ply(out / "sim" / f"step_{steps:04d}.ply")
+    record = json.loads((out / "sim" / f"step_{steps:04d}.cracks.json").read_text())
+    total = sum(c["s"][-1] - c["s"][0] for c in record["cracks"])
+    assert total > 0.1  # metres of crack: across most of the 0.21 m sheet
+    n_pieces, _ = components(len(fields["x"]), faces)
+    assert n_pieces >= 2
+    pos = np.column_stack([fields["x"], fields["y"]])
+    for c in record["cracks"]:  # the crack opened: the two sides have moved apart somewhere
+        gap = np.linalg.norm(pos[c["sides"][0]] - pos[c["sides"][1]], axis=1)
+        if c["s"][-1] - c["s"][0] > 0.05:
+            assert gap.max() > 1e-3
+
+
+def test_step_ply_has_the_contracted_fields(default_run):
+    (out, _), _ = default_run
+    fields, faces = read_ply(out / "sim" / "step_0005.ply")
+    assert list(fields) == ["x", "y", "z", "u", "v", "zeta_max", "sigma_max"]
+    assert all(a.dtype == np.float32 for a in fields.values())
+    assert faces.shape[1] == 3
+    assert (fields["z"] == 0).all()
+    assert fields["u"].min() >= 0 and fields["u"].max() <= 1 and fields["v"].min() >= 0 and fields["v"].max() <= 1
+    assert fields["zeta_max"].max() > load_scene(DEFAULT).material.toughness  # a node broke at step 5
+    zero, _ = read_ply(out / "sim" / "step_0000.ply")
+    assert (zero["zeta_max"] == 0).all() and (zero["sigma_max"] == 0).all()
+
+
+def test_crack_records_are_consistent_and_stable_across_steps(default_run):
+    (out, _), _ = default_run
+    scene = load_scene(DEFAULT)
+    previous = {}
+    for k in range(scene.simulation.steps + 1):
+        record = json.loads((out / "sim" / f"step_{k:04d}.cracks.json").read_text())
+        fields, faces = read_ply(out / "sim" / f"step_{k:04d}.ply")
+        rest = np.column_stack([fields["u"] * scene.sheet.width, fields["v"] * scene.sheet.height])
+        assert record["n_vertices"] == len(rest)
+        for c in record["cracks"]:
+            n = len(c["s"])
+            assert np.all(np.diff(c["s"]) > 0)
+            assert len(c["rest"]) == n and all(len(side) == n for side in c["sides"])
+            assert all(len(e) == n - 1 for e in c["side_edges"])
+            for side in c["sides"]:
+                np.testing.assert_allclose(rest[side], c["rest"], atol=1e-6)
+            arc = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(c["rest"], axis=0), axis=1))])
+            np.testing.assert_allclose(arc, np.array(c["s"]) - c["s"][0], atol=1e-12)
+            old = previous.get(c["id"])
+            if old is not None:  # a growing crack keeps its id, birth step and the s of its old part
+                assert c["birth_step"] == old["birth_step"]
+                i = c["s"].index(old["s"][0])
+                assert c["s"][i:i + len(old["s"])] == old["s"]
+                assert c["rest"][i:i + len(old["s"])] == old["rest"]
+            previous[c["id"]] = c
+
+
+@pytest.mark.parametrize("mesh_kind, model, seed", [("grid", "cst", 1), ("jittered", "cst", 2),
+                                                     ("jittered", "truss", 3), ("jittered", "cst", 5)])
+def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
+    text = DEFAULT.read_text().replace('mesh = "grid"', f'mesh = "{mesh_kind}"').replace(
+        'model = "cst"', f'model = "{model}"').replace("seed = 1", f"seed = {seed}").replace("steps = 40", "steps = 30")
+    scene = parse_scene(text, "variant.toml")
+    state = sim.initial_state(scene)
+    area0 = signed_areas(state.mesh.rest, state.mesh.tris).sum()
+    breaks = 0
+    for k in range(1, scene.simulation.steps + 1):
+        state, report = sim.step(state, scene, k)
+        breaks += report.broken is not None
+        assert mesh_problems(state.mesh) == [], f"step {k}"
+        assert abs(signed_areas(state.mesh.rest, state.mesh.tris).sum() - area0) <= 1e-12 * area0
+        assert np.isfinite(report.zeta_max).all() and np.isfinite(report.sigma_max).all()
+        for c in state.cracks:
+            sides(c, state.mesh)  # every crack edge is still in the mesh, on both sides
+    assert breaks > 0
+
+
+def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
+    scene = parse_scene(MINIMAL_SCENE.replace("steps = 3", "steps = 25"), "mini.toml")
+    lines = []
+    state = sim.initial_state(scene)
+    held_seen = False
+    for k in range(1, scene.simulation.steps + 1):
+        state, report = sim.step(state, scene, k)
+        assert np.isfinite(state.mesh.pos).all()
+        held_seen |= report.held_pieces > 0
+    n_pieces, _ = components(state.mesh.n_nodes, state.mesh.tris)
+    assert n_pieces >= 2 and held_seen
+    sim.run(scene, tmp_path, log=lines.append)
+    assert any("holding" in line and "loose piece" in line for line in lines)
