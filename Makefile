@@ -77,5 +77,8 @@ preview: frames ## tonemapped PNGs, a contact sheet and an animation under OUT/p
 references: $(VENV)/.installed ## re-render the image-test references under tests/references/
 	$(PY) -m render references
 
+bench: $(VENV)/.installed ## measure every stage: build/bench/results.{json,md} (QUICK=1: reduced set)
+	$(PY) -m bench $(if $(filter-out 0,$(QUICK)),--quick,)
+
 clean: ## remove OUT (the build folder of SCENE)
 	rm -rf $(OUT)

@@ -18,13 +18,28 @@ def outer_over_norm(a: np.ndarray) -> np.ndarray:
     return np.where((norm > 0.0)[..., None, None], np.einsum("...i,...j->...ij", a, a) / safe[..., None, None], 0.0)
 
 
+def symmetric_eigen(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form eigen-decomposition of symmetric (k, 2, 2) tensors: eigenvalues λ₁ ≤ λ₂ (k,)
+    and the projector P₂ = n₂n₂ᵀ (k, 2, 2) onto the eigenvector of λ₂ (P₁ = I − P₂). Where λ₁ = λ₂
+    the projector is I/2, which gives the same tensor splits as any eigenbasis."""
+    a, b, c = t[:, 0, 0], t[:, 0, 1], t[:, 1, 1]
+    mean = 0.5 * (a + c)
+    radius = np.hypot(0.5 * (a - c), b)
+    lam1, lam2 = mean - radius, mean + radius
+    eye = np.eye(2)
+    safe = np.where(radius > 0.0, 2.0 * radius, 1.0)
+    p2 = (t - lam1[:, None, None] * eye) / safe[:, None, None]
+    p2 = np.where((radius > 0.0)[:, None, None], p2, 0.5 * eye)
+    return lam1, lam2, p2
+
+
 def split_stress(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tensile and compressive parts of (m, 2, 2) stresses (paper eq. 3–4):
     σ⁺ = Σ max(0, vᵢ) nᵢnᵢᵀ, σ⁻ = Σ min(0, vᵢ) nᵢnᵢᵀ over the eigenpairs (vᵢ, nᵢ) of σ."""
-    vals, vecs = np.linalg.eigh(sigma)
-    outer = np.einsum("eki,eli->eikl", vecs, vecs)  # (m, 2 eigenpairs, 2, 2)
-    plus = np.einsum("ei,eikl->ekl", np.maximum(vals, 0.0), outer)
-    minus = np.einsum("ei,eikl->ekl", np.minimum(vals, 0.0), outer)
+    lam1, lam2, p2 = symmetric_eigen(sigma)
+    p1 = np.eye(2) - p2
+    plus = np.maximum(lam1, 0.0)[:, None, None] * p1 + np.maximum(lam2, 0.0)[:, None, None] * p2
+    minus = np.minimum(lam1, 0.0)[:, None, None] * p1 + np.minimum(lam2, 0.0)[:, None, None] * p2
     return plus, minus
 
 
@@ -45,9 +60,12 @@ def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarra
     ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (m, 2, 2) Pa; volume: (m,) m³.
     Returns (m, 3, 2).
     """
-    beta = barycentric_matrices(ref_points, tris)[:, :, :2]  # spatial columns only
-    p = cur_points[tris]
-    return -0.5 * volume[:, None, None] * np.einsum("ejd,ejl,eik,ekl->eid", p, beta, beta, sigma)
+    from .fem import shape_gradients
+
+    beta, _ = shape_gradients(ref_points, tris)  # β's spatial columns, (m, 3, 2): βᵢₖ = ∂Nᵢ/∂xₖ
+    # Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (m, 2, 2); then fᵢ = −(s/2) Σₖ βᵢₖ (Fg σᵀ)_{·k}.
+    Fg = np.transpose(cur_points[tris], (0, 2, 1)) @ beta
+    return -0.5 * volume[:, None, None] * (beta @ np.transpose(Fg @ np.transpose(sigma, (0, 2, 1)), (0, 2, 1)))
 
 
 def _scatter(tris: np.ndarray, values: np.ndarray, n_nodes: int) -> np.ndarray:
@@ -71,8 +89,11 @@ def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray,
 
 def principal_max(tensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Largest eigenvalue (k,) and its unit eigenvector (k, 2) of symmetric (k, 2, 2) tensors."""
-    vals, vecs = np.linalg.eigh(tensors)
-    return vals[:, 1], vecs[:, :, 1]
+    _, lam2, p2 = symmetric_eigen(tensors)
+    # The eigenvector is the larger column of its projector, normalized (sign: first nonzero ≥ 0).
+    col = np.where((np.abs(p2[:, 0, 0]) >= np.abs(p2[:, 1, 1]))[:, None], p2[:, :, 0], p2[:, :, 1])
+    vec = col / np.linalg.norm(col, axis=1, keepdims=True)
+    return lam2, vec
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ copies (the grip holds the paper on both sides of the tear); a force stays on th
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -22,7 +22,8 @@ import numpy as np
 from . import cracks as crk
 from .fem import element_stress, solve_static, stiffness_matrix
 from .fileio import write_bytes, write_json
-from .fracture import Break, nodal_forces, principal_max, select_break, separation_tensor, split_stress
+from .fracture import (Break, nodal_forces, principal_max, select_break, separation_tensor, split_stress,
+                       symmetric_eigen)
 from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
 from .plyio import ply_bytes
 from .remesh import break_node, extend_by_parents
@@ -38,6 +39,15 @@ class State:
     force_nodes: np.ndarray
     forces: np.ndarray
     cracks: tuple[crk.Crack, ...] = ()
+    held: np.ndarray | None = None  # (n,) bool: nodes of loose pieces (derived; None = recompute)
+    held_pieces: int = 0
+
+    def with_held(self) -> "State":
+        """This state with `held` computed for its topology (pieces change only when a node breaks)."""
+        if self.held is not None:
+            return self
+        held, count = held_nodes(self.mesh, self.fixed)
+        return replace(self, held=held, held_pieces=count)
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,9 +121,9 @@ def nodal_average(tris: np.ndarray, values: np.ndarray, weights: np.ndarray, n_n
 def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     """One simulation step k ≥ 1 (pure: returns the new state and what happened)."""
     mat = scene.material
-    mesh, n = state.mesh, state.mesh.n_nodes
     t0 = time.perf_counter()
-    held, n_held = held_nodes(mesh, state.fixed)
+    state = state.with_held()
+    mesh, n, held, n_held = state.mesh, state.mesh.n_nodes, state.held, state.held_pieces
     K = stiffness_matrix(mesh.pos, mesh.tris, mat.model, mat.youngs_modulus, mat.poisson_ratio, mat.thickness)
     f = np.zeros(2 * n)
     active = ~held[state.force_nodes]
@@ -131,7 +141,7 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     zeta = separation_tensor(mesh.tris, nodal_forces(ref, cur, mesh.tris, plus, volume),
                              nodal_forces(ref, cur, mesh.tris, minus, volume), n)
     zeta_max, _ = principal_max(zeta)
-    sigma_max = nodal_average(mesh.tris, np.linalg.eigvalsh(sigma)[:, 1], area, n)
+    sigma_max = nodal_average(mesh.tris, symmetric_eigen(sigma)[1], area, n)
     moved = mesh.with_(pos=cur)
     t2 = time.perf_counter()
 
@@ -148,7 +158,8 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
             moved = result.mesh
             cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
     t3 = time.perf_counter()
-    new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks)
+    new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
+                      held=held if brk is None else None, held_pieces=n_held)
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=brk, crack_id=crack_id,
                         held_pieces=n_held, ignored_forces=int((~active).sum()),
                         seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2})

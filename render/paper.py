@@ -31,78 +31,85 @@ PLUGIN = "tearsheet_paper"
 ALBEDO_SLACK = 1e-6
 
 
-class PaperBSDF(mi.BSDF):
-    """Two-sided diffuse reflection + diffuse transmission; properties `reflectance` and
-    `transmittance` (ScalarColor3f, linear RGB)."""
+def paper_bsdf_class() -> type:
+    """The PaperBSDF class for the active variant (mi.BSDF is a different class in each variant, so
+    the subclass is made after `mi.set_variant`)."""
 
-    def __init__(self, props: mi.Properties) -> None:
-        mi.BSDF.__init__(self, props)
-        r = [float(c) for c in props["reflectance"]]
-        t = [float(c) for c in props["transmittance"]]
-        self.reflectance_rgb = tuple(r)
-        self.transmittance_rgb = tuple(t)
-        self.reflectance = mi.Color3f(*r)
-        self.transmittance = mi.Color3f(*t)
-        total = sum(r) + sum(t)
-        self.p_reflect = sum(r) / total if total > 0 else 1.0
-        both = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
-        self.m_components = [mi.BSDFFlags.DiffuseReflection | both, mi.BSDFFlags.DiffuseTransmission | both]
-        self.m_flags = self.m_components[0] | self.m_components[1]
+    class PaperBSDF(mi.BSDF):
+        """Two-sided diffuse reflection + diffuse transmission; properties `reflectance` and
+        `transmittance` (ScalarColor3f, linear RGB)."""
 
-    def _lobes(self, ctx: mi.BSDFContext) -> tuple[bool, bool, float]:
-        """(reflection enabled, transmission enabled, probability of sampling reflection)."""
-        has_r = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection, 0)
-        has_t = ctx.is_enabled(mi.BSDFFlags.DiffuseTransmission, 1)
-        if has_r and has_t:
-            return True, True, self.p_reflect
-        return has_r, has_t, 1.0 if has_r else 0.0
+        def __init__(self, props: mi.Properties) -> None:
+            mi.BSDF.__init__(self, props)
+            r = [float(c) for c in props["reflectance"]]
+            t = [float(c) for c in props["transmittance"]]
+            self.reflectance_rgb = tuple(r)
+            self.transmittance_rgb = tuple(t)
+            self.reflectance = mi.Color3f(*r)
+            self.transmittance = mi.Color3f(*t)
+            total = sum(r) + sum(t)
+            self.p_reflect = sum(r) / total if total > 0 else 1.0
+            both = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
+            self.m_components = [mi.BSDFFlags.DiffuseReflection | both, mi.BSDFFlags.DiffuseTransmission | both]
+            self.m_flags = self.m_components[0] | self.m_components[1]
 
-    def sample(self, ctx, si, sample1, sample2, active=True):
-        has_r, has_t, p_r = self._lobes(ctx)
-        cos_i = mi.Frame3f.cos_theta(si.wi)
-        reflect = sample1 < p_r
-        local = mi.warp.square_to_cosine_hemisphere(sample2)
-        side = dr.select(reflect, dr.sign(cos_i), -dr.sign(cos_i))
-        bs = dr.zeros(mi.BSDFSample3f)
-        bs.wo = mi.Vector3f(local.x, local.y, local.z * side)
-        bs.eta = 1.0
-        p_lobe = dr.select(reflect, p_r, 1.0 - p_r)
-        bs.pdf = p_lobe * dr.abs(local.z) * dr.inv_pi
-        bs.sampled_component = dr.select(reflect, mi.UInt32(0), mi.UInt32(1))
-        bs.sampled_type = dr.select(reflect, mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
-                                    mi.UInt32(+mi.BSDFFlags.DiffuseTransmission))
-        w_r = self.reflectance / p_r if has_r and p_r > 0 else mi.Color3f(0.0)
-        w_t = self.transmittance / (1.0 - p_r) if has_t and p_r < 1 else mi.Color3f(0.0)
-        ok = active & (cos_i != 0) & (p_lobe > 0) & (local.z > 0)
-        return bs, dr.select(ok, dr.select(reflect, w_r, w_t), mi.Color3f(0.0))
+        def _lobes(self, ctx: mi.BSDFContext) -> tuple[bool, bool, float]:
+            """(reflection enabled, transmission enabled, probability of sampling reflection)."""
+            has_r = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection, 0)
+            has_t = ctx.is_enabled(mi.BSDFFlags.DiffuseTransmission, 1)
+            if has_r and has_t:
+                return True, True, self.p_reflect
+            return has_r, has_t, 1.0 if has_r else 0.0
 
-    def eval(self, ctx, si, wo, active=True):
-        has_r, has_t, _ = self._lobes(ctx)
-        cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
-        f_r = self.reflectance if has_r else mi.Color3f(0.0)
-        f_t = self.transmittance if has_t else mi.Color3f(0.0)
-        value = dr.select(cos_i * cos_o > 0, f_r, f_t) * (dr.abs(cos_o) * dr.inv_pi)
-        return dr.select(active & (cos_i * cos_o != 0), value, mi.Color3f(0.0))
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            has_r, has_t, p_r = self._lobes(ctx)
+            cos_i = mi.Frame3f.cos_theta(si.wi)
+            reflect = sample1 < p_r
+            local = mi.warp.square_to_cosine_hemisphere(sample2)
+            side = dr.select(reflect, dr.sign(cos_i), -dr.sign(cos_i))
+            bs = dr.zeros(mi.BSDFSample3f)
+            bs.wo = mi.Vector3f(local.x, local.y, local.z * side)
+            bs.eta = 1.0
+            p_lobe = dr.select(reflect, p_r, 1.0 - p_r)
+            bs.pdf = p_lobe * dr.abs(local.z) * dr.inv_pi
+            bs.sampled_component = dr.select(reflect, mi.UInt32(0), mi.UInt32(1))
+            bs.sampled_type = dr.select(reflect, mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
+                                        mi.UInt32(+mi.BSDFFlags.DiffuseTransmission))
+            w_r = self.reflectance / p_r if has_r and p_r > 0 else mi.Color3f(0.0)
+            w_t = self.transmittance / (1.0 - p_r) if has_t and p_r < 1 else mi.Color3f(0.0)
+            ok = active & (cos_i != 0) & (p_lobe > 0) & (local.z > 0)
+            return bs, dr.select(ok, dr.select(reflect, w_r, w_t), mi.Color3f(0.0))
 
-    def pdf(self, ctx, si, wo, active=True):
-        _, _, p_r = self._lobes(ctx)
-        cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
-        p_lobe = dr.select(cos_i * cos_o > 0, p_r, 1.0 - p_r)
-        return dr.select(active & (cos_i * cos_o != 0), p_lobe * dr.abs(cos_o) * dr.inv_pi, 0.0)
+        def eval(self, ctx, si, wo, active=True):
+            has_r, has_t, _ = self._lobes(ctx)
+            cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
+            f_r = self.reflectance if has_r else mi.Color3f(0.0)
+            f_t = self.transmittance if has_t else mi.Color3f(0.0)
+            value = dr.select(cos_i * cos_o > 0, f_r, f_t) * (dr.abs(cos_o) * dr.inv_pi)
+            return dr.select(active & (cos_i * cos_o != 0), value, mi.Color3f(0.0))
 
-    def eval_pdf(self, ctx, si, wo, active=True):
-        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+        def pdf(self, ctx, si, wo, active=True):
+            _, _, p_r = self._lobes(ctx)
+            cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
+            p_lobe = dr.select(cos_i * cos_o > 0, p_r, 1.0 - p_r)
+            return dr.select(active & (cos_i * cos_o != 0), p_lobe * dr.abs(cos_o) * dr.inv_pi, 0.0)
 
-    def traverse(self, callback) -> None:
-        pass  # nothing is differentiable or editable: a changed material is a new scene
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
 
-    def to_string(self) -> str:
-        return f"PaperBSDF[reflectance={self.reflectance_rgb}, transmittance={self.transmittance_rgb}]"
+        def traverse(self, callback) -> None:
+            pass  # nothing is differentiable or editable: a changed material is a new scene
+
+        def to_string(self) -> str:
+            return f"PaperBSDF[reflectance={self.reflectance_rgb}, transmittance={self.transmittance_rgb}]"
+
+    return PaperBSDF
 
 
 def register() -> None:
     """Register the plugin with the active Mitsuba variant (call after `mi.set_variant`)."""
-    mi.register_bsdf(PLUGIN, lambda props: PaperBSDF(props))
+    cls = paper_bsdf_class()
+    mi.register_bsdf(PLUGIN, lambda props: cls(props))
 
 
 def paper_bsdf(reflectance: Sequence[float], transmittance: Sequence[float]) -> dict:

@@ -1,0 +1,94 @@
+"""Command line of the render stage: `python -m render {frame,preview,diff,references} ...`.
+
+Errors reach the user as one line on stderr and exit code 2 (bad input) or 1 (failure); `diff`
+exits 1 when the images differ significantly."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pipeline.scene import SceneError, load_scene
+
+from .errors import RenderError
+
+
+def default_out(scene_name: str) -> Path:
+    return Path("build") / scene_name
+
+
+def _log(line: str) -> None:
+    print(line, flush=True)
+
+
+def _frame(args: argparse.Namespace) -> int:
+    from .frame import render_frame
+
+    scene = load_scene(args.scene)
+    render_frame(scene, args.out or default_out(scene.name), args.step, preview=args.preview, log=_log)
+    return 0
+
+
+def _preview(args: argparse.Namespace) -> int:
+    from .preview import write_previews
+
+    scene = load_scene(args.scene)
+    write_previews(args.out or default_out(scene.name), exposure=args.exposure, log=_log)
+    return 0
+
+
+def _diff(args: argparse.Namespace) -> int:
+    from .imagediff import compare_files
+
+    result = compare_files(args.a, args.b, alpha=args.threshold, block=args.block)
+    print(result.report())
+    return 0 if result.passed else 1
+
+
+def _references(args: argparse.Namespace) -> int:
+    from .references import render_references
+
+    render_references(log=_log, variant=args.variant)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m render", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("frame", help="render one step to OUT/frames/frame_NNNN.exr")
+    s.add_argument("scene", help="scene TOML file")
+    s.add_argument("--step", type=int, required=True, help="step number N (reads sim/ and tex/step_NNNN/)")
+    s.add_argument("--out", type=Path, help="build folder (default build/<scene name>)")
+    s.add_argument("--preview", action="store_true", help="low quality: quarter size, at most 4 spp")
+    s.set_defaults(func=_frame)
+    s = sub.add_parser("preview", help="tonemapped PNGs, a contact sheet and a GIF under OUT/preview/")
+    s.add_argument("scene", help="scene TOML file")
+    s.add_argument("--out", type=Path, help="build folder (default build/<scene name>)")
+    s.add_argument("--exposure", type=float, default=0.0, help="exposure in stops (default 0)")
+    s.set_defaults(func=_preview)
+    s = sub.add_parser("diff", help="compare two EXR frames statistically (exit 1 when they differ)")
+    s.add_argument("a", type=Path)
+    s.add_argument("b", type=Path)
+    s.add_argument("--threshold", type=float, default=None,
+                   help="family-wise significance level α of the block test (default 1e-3)")
+    s.add_argument("--block", type=int, default=None, help="block size in pixels (default 4)")
+    s.set_defaults(func=_diff)
+    s = sub.add_parser("references", help="re-render the image-test references under tests/references/<variant>/")
+    s.add_argument("--variant", default=None, help="variant to render with (default: as chosen at run time)")
+    s.set_defaults(func=_references)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (SceneError, RenderError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,94 @@
+"""Rendering one frame: step inputs → Mitsuba → `frames/frame_NNNN.exr` (float32 RGBA, linear
+Rec.709, header: variant, spp, seed, scene digest; written atomically, no time stamps, so the same
+inputs on the same variant and machine give byte-identical files)."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from pipeline.exrio import write_exr
+
+from .assemble import camera, scene_dict
+from .inputs import read_step
+from .variant import choose_variant
+
+
+@dataclass(frozen=True)
+class FrameStats:
+    """Timings of one frame (s) and its sample count; `render_s` is the time inside `mi.render`."""
+
+    path: str
+    variant: str
+    width: int
+    height: int
+    spp: int
+    variant_s: float
+    load_s: float
+    build_s: float
+    render_s: float
+    write_s: float
+
+    @property
+    def samples(self) -> int:
+        return self.width * self.height * self.spp
+
+    @property
+    def overhead_s(self) -> float:
+        return self.variant_s + self.load_s + self.build_s + self.write_s
+
+    @property
+    def samples_per_s(self) -> float:
+        return self.samples / self.render_s if self.render_s > 0 else float("inf")
+
+
+def frame_path(out: str | Path, step: int) -> Path:
+    return Path(out) / "frames" / f"frame_{step:04d}.exr"
+
+
+def frame_header(scene: Any, variant: str, spp: int, step: int, preview: bool) -> dict[str, str]:
+    """The EXR header attributes of a frame (strings; nothing that changes from run to run)."""
+    import mitsuba as mi
+
+    return {"variant": variant, "spp": str(spp), "seed": str(scene.simulation.seed),
+            "scene_digest": scene.digest, "scene": scene.name, "step": str(step),
+            "preview": "1" if preview else "0", "mitsuba_version": mi.__version__}
+
+
+def render_image(mi_scene: Any, seed: int, spp: int) -> np.ndarray:
+    """mi.render → (h, w, 4) float32 RGBA (row 0 at the top)."""
+    import mitsuba as mi
+
+    return np.array(mi.render(mi_scene, seed=seed, spp=spp), dtype=np.float32)
+
+
+def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
+                 log: Callable[[str], None] = print, dest: str | Path | None = None) -> FrameStats:
+    """Render step `step` of `scene` from build folder `out` to `dest` (default
+    OUT/frames/frame_NNNN.exr). Raises RenderError for missing or bad inputs."""
+    import mitsuba as mi
+
+    t0 = time.perf_counter()
+    variant = choose_variant(scene.render.variant, log=log)
+    t1 = time.perf_counter()
+    inputs = read_step(out, step, scene.digest)
+    t2 = time.perf_counter()
+    mi_scene = mi.load_dict(scene_dict(scene, inputs, preview))
+    cam = camera(scene, preview)
+    t3 = time.perf_counter()
+    log(f"frame {step}: rendering {cam.width}x{cam.height} px at {cam.spp} spp on {variant} "
+        f"({len(inputs.ribbons)} ribbon(s))")
+    rgba = render_image(mi_scene, scene.simulation.seed, cam.spp)
+    t4 = time.perf_counter()
+    dest = Path(dest) if dest is not None else frame_path(out, step)
+    write_exr(dest, {c: rgba[:, :, i] for i, c in enumerate("RGBA")},
+              frame_header(scene, variant, cam.spp, step, preview))
+    t5 = time.perf_counter()
+    stats = FrameStats(str(dest), variant, cam.width, cam.height, cam.spp,
+                       t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)
+    log(f"frame {step}: done in {t5 - t0:.2f} s (render {stats.render_s:.2f} s, "
+        f"{stats.samples_per_s / 1e6:.2f} Msamples/s; other {stats.overhead_s:.2f} s) -> {dest}")
+    return stats
