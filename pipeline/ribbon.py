@@ -69,20 +69,29 @@ def signed_area2(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
 
 
-def strip_faces(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """Two counter-clockwise triangles per quad of a strip, with a diagonal that keeps both valid.
+def strip_diagonals(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Which diagonal splits each quad of a strip into two valid triangles.
 
     lower, upper: (k, 2) float64, the λ = −w/2 and λ = +w/2 ends of each joint (rest space).
-    Vertex 2i is lower[i], 2i+1 is upper[i]. Returns (2(k−1), 3) int64, faces 2q and 2q+1 from quad q.
-    The diagonal lower_q–upper_{q+1} is used unless it leaves the quad (a reflex corner), then
-    upper_q–lower_{q+1}; a simple quadrilateral always has one of the two inside."""
+    Returns (k−1,) bool: True for lower_q–upper_{q+1}, used unless it leaves the quad (a reflex
+    corner), False for upper_q–lower_{q+1}; a simple quadrilateral always has one of the two inside."""
+    a, b, c, d = lower[:-1], lower[1:], upper[1:], upper[:-1]
+    abc, acd = signed_area2(a, b, c), signed_area2(a, c, d)
+    orient = np.sign(abc + acd)  # the shoelace area of the quad
+    return (orient * abc > 0) & (orient * acd > 0)
+
+
+def strip_faces(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Two counter-clockwise (rest space) triangles per quad of a strip, split by `strip_diagonals`.
+
+    lower, upper: (k, 2) float64 as in `strip_diagonals`. Vertex 2i is lower[i], 2i+1 is upper[i].
+    Returns (2(k−1), 3) int64; faces 2q and 2q+1 come from quad q."""
     k = len(lower)
     q = np.arange(k - 1)
     a, b, c, d = 2 * q, 2 * q + 2, 2 * q + 3, 2 * q + 1  # lower_q, lower_{q+1}, upper_{q+1}, upper_q
     pts = np.empty((2 * k, 2))
     pts[0::2], pts[1::2] = lower, upper
-    orient = np.sign(signed_area2(pts[a], pts[b], pts[c]) + signed_area2(pts[a], pts[c], pts[d]))
-    ok_ac = (orient * signed_area2(pts[a], pts[b], pts[c]) > 0) & (orient * signed_area2(pts[a], pts[c], pts[d]) > 0)
+    ok_ac = strip_diagonals(lower, upper)
     t1 = np.where(ok_ac[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
     t2 = np.where(ok_ac[:, None], np.stack([a, c, d], 1), np.stack([b, c, d], 1))
     faces = np.stack([t1, t2], axis=1).reshape(-1, 3)
@@ -149,3 +158,24 @@ def joint_maps(F: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def apply_map(F: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
     """x = F r + c for (k, 3, 2), (k, 3), (k, 2) → (k, 3)."""
     return np.einsum("kij,kj->ki", F, r) + c
+
+
+def strip_points(lower: np.ndarray, upper: np.ndarray, diagonal: np.ndarray, quad: np.ndarray,
+                 a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rest points of strip texture coordinates under the strip's piecewise-linear (per triangle) map.
+
+    lower, upper: (k, 2); diagonal: (k−1,) bool from `strip_diagonals`; quad: int array, the quad of
+    each sample; a ∈ [0, 1]: position along the quad (0 at joint q); b ∈ [0, 1]: across (0 at
+    lower, 1 at upper); quad, a, b broadcast together. Returns (..., 2) float64 (m)."""
+    p00, p01 = lower[quad], upper[quad]
+    p10, p11 = lower[quad + 1], upper[quad + 1]
+    a, b = np.asarray(a)[..., None], np.asarray(b)[..., None]
+    main = diagonal[quad][..., None]
+    # Diagonal (0,0)–(1,1): triangle (00, 10, 11) below it, (00, 01, 11) above.
+    below = a >= b
+    on_main = np.where(below, p00 + a * (p10 - p00) + b * (p11 - p10), p00 + b * (p01 - p00) + a * (p11 - p01))
+    # Diagonal (0,1)–(1,0): triangle (00, 10, 01) below it, (11, 01, 10) above.
+    near = a + b <= 1
+    on_anti = np.where(near, p00 + a * (p10 - p00) + b * (p01 - p00),
+                       p11 + (1 - a) * (p01 - p11) + (1 - b) * (p10 - p11))
+    return np.where(main, on_main, on_anti)

@@ -90,6 +90,10 @@ SIMULATION_KEYS = (
         lambda v: 0 <= v <= 100000, "0 ≤ steps ≤ 100000"),
     Key("seed", "int", 0, "", "the one seed behind all randomness (jittered mesh, crack noise, render sampler)",
         lambda v: 0 <= v < 2**32, "0 ≤ seed < 2^32"),
+    Key("solver", "str", "auto", "", "linear solver for F = K u: \"splu\" (SuperLU, direct), \"cholmod\" "
+        "(CHOLMOD via scikit-sparse, direct), \"pcg\" (conjugate gradients warm-started from the previous step, "
+        "preconditioned by the last factorization); \"auto\" picks by mesh size (see README)",
+        choices=("auto", "splu", "cholmod", "pcg")),
 )
 
 TEXTURE_KEYS = (

@@ -20,7 +20,8 @@ from typing import Callable
 import numpy as np
 
 from . import cracks as crk
-from .fem import element_stress, solve_static, stiffness_matrix
+from .fem import element_stress, stiffness_matrix
+from .solver import SolverCache, solve
 from .fileio import write_bytes, write_json
 from .fracture import (Break, nodal_forces, principal_max, select_break, separation_tensor, split_stress,
                        symmetric_eigen)
@@ -41,6 +42,7 @@ class State:
     cracks: tuple[crk.Crack, ...] = ()
     held: np.ndarray | None = None  # (n,) bool: nodes of loose pieces (derived; None = recompute)
     held_pieces: int = 0
+    solver_cache: SolverCache | None = None  # the previous step's factorization and solution
 
     def with_held(self) -> "State":
         """This state with `held` computed for its topology (pieces change only when a node breaks)."""
@@ -130,7 +132,8 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     np.add.at(f, 2 * state.force_nodes[active], state.forces[active, 0])
     np.add.at(f, 2 * state.force_nodes[active] + 1, state.forces[active, 1])
     prescribed = np.repeat(state.fixed | held, 2)
-    u = solve_static(K, f, prescribed).reshape(n, 2)
+    u, cache = solve(scene.simulation.solver, K, f, prescribed, state.solver_cache)
+    u = u.reshape(n, 2)
     t1 = time.perf_counter()
 
     ref, cur = mesh.pos, mesh.pos + u
@@ -159,7 +162,7 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
             cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
     t3 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
-                      held=held if brk is None else None, held_pieces=n_held)
+                      held=held if brk is None else None, held_pieces=n_held, solver_cache=cache)
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=brk, crack_id=crack_id,
                         held_pieces=n_held, ignored_forces=int((~active).sum()),
                         seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2})

@@ -66,13 +66,15 @@ def render_image(mi_scene: Any, seed: int, spp: int) -> np.ndarray:
 
 
 def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
-                 log: Callable[[str], None] = print, dest: str | Path | None = None) -> FrameStats:
+                 log: Callable[[str], None] = print, dest: str | Path | None = None,
+                 variant: str | None = None) -> FrameStats:
     """Render step `step` of `scene` from build folder `out` to `dest` (default
-    OUT/frames/frame_NNNN.exr). Raises RenderError for missing or bad inputs."""
+    OUT/frames/frame_NNNN.exr); `variant` overrides the run-time choice. Raises RenderError for
+    missing or bad inputs."""
     import mitsuba as mi
 
     t0 = time.perf_counter()
-    variant = choose_variant(scene.render.variant, log=log)
+    variant = choose_variant(variant, env={}, log=log) if variant else choose_variant(scene.render.variant, log=log)
     t1 = time.perf_counter()
     inputs = read_step(out, step, scene.digest)
     t2 = time.perf_counter()

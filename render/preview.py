@@ -1,0 +1,76 @@
+"""Previews of a build's frames under OUT/preview/: one tonemapped sRGB PNG per frame
+(frame_NNNN.png), a contact sheet (contact_sheet.png) and an animated GIF (animation.gif).
+
+Tonemapping: linear radiance × 2^exposure, clipped to [0, 1], sRGB transfer curve (IEC 61966-2-1),
+8 bits. One fixed exposure for all frames, so the animation does not flicker."""
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+from pipeline.fileio import write_bytes
+
+from .errors import RenderError
+from .imagediff import read_rgba
+
+CONTACT_WIDTH = 160  # px per thumbnail on the contact sheet
+GIF_FRAME_MS = 100
+
+
+def srgb_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """(h, w, 3) linear radiance → (h, w, 3) uint8 sRGB."""
+    x = np.clip(np.asarray(rgb, np.float64) * 2.0 ** exposure, 0.0, 1.0)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return (s * 255 + 0.5).astype(np.uint8)
+
+
+def _png_bytes(image: Image.Image) -> bytes:
+    buf = io.BytesIO()
+    image.save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def contact_sheet(images: list[Image.Image], labels: list[str]) -> Image.Image:
+    """The images as a labelled grid of CONTACT_WIDTH-wide thumbnails (about square overall)."""
+    w0, h0 = images[0].size
+    tw, th = CONTACT_WIDTH, max(1, round(CONTACT_WIDTH * h0 / w0))
+    cols = math.ceil(math.sqrt(len(images)))
+    rows = math.ceil(len(images) / cols)
+    sheet = Image.new("RGB", (cols * tw, rows * (th + 12)), (0, 0, 0))
+    draw = ImageDraw.Draw(sheet)
+    for i, (img, label) in enumerate(zip(images, labels)):
+        x, y = (i % cols) * tw, (i // cols) * (th + 12)
+        sheet.paste(img.resize((tw, th), Image.Resampling.BILINEAR), (x, y))
+        draw.text((x + 2, y + th), label, fill=(220, 220, 220))
+    return sheet
+
+
+def write_previews(out: str | Path, exposure: float = 0.0, log: Callable[[str], None] = print) -> list[Path]:
+    """Write the PNGs, contact sheet and GIF of every OUT/frames/frame_NNNN.exr; returns the paths."""
+    out = Path(out)
+    frames = sorted((out / "frames").glob("frame_[0-9][0-9][0-9][0-9].exr"))
+    if not frames:
+        raise RenderError(f"{out / 'frames'}: no frame_NNNN.exr to preview; render frames first")
+    folder = out / "preview"
+    images, labels, written = [], [], []
+    for path in frames:
+        rgba, _ = read_rgba(path)
+        img = Image.fromarray(srgb_8bit(rgba[:, :, :3], exposure), "RGB")
+        dest = folder / (path.stem + ".png")
+        write_bytes(dest, _png_bytes(img))
+        images.append(img)
+        labels.append(path.stem.replace("frame_", "step "))
+        written.append(dest)
+    sheet = folder / "contact_sheet.png"
+    write_bytes(sheet, _png_bytes(contact_sheet(images, labels)))
+    gif = folder / "animation.gif"
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=GIF_FRAME_MS, loop=0)
+    write_bytes(gif, buf.getvalue())
+    log(f"preview: {len(frames)} frame PNG(s), {sheet}, {gif}")
+    return written + [sheet, gif]
