@@ -23,13 +23,16 @@ from .paper import masked, paper_bsdf, register
 class Look:
     # The derived camera distance leaves this much room around the sheet (1 = sheet fills the frame).
     frame_margin: float = 1.12
-    # Lights sit this many camera distances from the sheet centre and are this many camera distances wide.
-    light_distance: float = 1.0
+    # Lights sit this many camera distances from the sheet centre and are this many camera distances
+    # wide, in directions (polar angle from +z, azimuth from +x; degrees) from the sheet centre: the
+    # key light in front and above, the back light behind and below, mirror images through the
+    # sheet. Chosen as the brightest placement outside the view of the derived camera for image
+    # aspects 4:3, 3:4, 1:1 and 2:1 with each light wholly on its side of the sheet plane (each
+    # gives the sheet centre an irradiance of ≈ 0.24 × its radiance).
+    light_distance: float = 1.2
     light_size: float = 1.0
-    # Directions from the sheet centre, (polar angle from +z, azimuth from +x) in degrees: the key
-    # light is in front and above, the back light behind and below; both outside the view.
-    key_direction: tuple[float, float] = (58.0, 100.0)
-    back_direction: tuple[float, float] = (122.0, -80.0)
+    key_direction: tuple[float, float] = (64.0, 90.0)
+    back_direction: tuple[float, float] = (116.0, -90.0)
     max_depth: int = 8
     preview_divisor: int = 4
     preview_spp: int = 4

@@ -58,11 +58,33 @@ def frame_header(scene: Any, variant: str, spp: int, step: int, preview: bool) -
             "preview": "1" if preview else "0", "mitsuba_version": mi.__version__}
 
 
-def render_image(mi_scene: Any, seed: int, spp: int) -> np.ndarray:
-    """mi.render → (h, w, 4) float32 RGBA (row 0 at the top)."""
+# Samples per mi.render call: larger wavefronts overflow Mitsuba's 32-bit sample indices (crash)
+# and give no progress; a frame above this is rendered in equal passes and averaged.
+MAX_PASS_SAMPLES = 2 ** 25
+PASS_SEED_STRIDE = 0x9E3779B9  # pass k uses seed + k * stride (mod 2^32): distinct, reproducible
+
+
+def passes(width: int, height: int, spp: int) -> int:
+    """The fewest passes, a divisor of spp, that keep each pass under MAX_PASS_SAMPLES."""
+    for n in range(1, spp + 1):
+        if spp % n == 0 and width * height * (spp // n) <= MAX_PASS_SAMPLES:
+            return n
+    return spp
+
+
+def render_image(mi_scene: Any, seed: int, spp: int, log: Callable[[str], None] = print) -> np.ndarray:
+    """mi.render → (h, w, 4) float32 RGBA (row 0 at the top), in passes for large frames."""
     import mitsuba as mi
 
-    return np.array(mi.render(mi_scene, seed=seed, spp=spp), dtype=np.float32)
+    width, height = mi_scene.sensors()[0].film().size()
+    n = passes(width, height, spp)
+    if n == 1:
+        return np.array(mi.render(mi_scene, seed=seed, spp=spp), dtype=np.float32)
+    total = np.zeros((height, width, 4))
+    for k in range(n):
+        total += np.array(mi.render(mi_scene, seed=(seed + k * PASS_SEED_STRIDE) % 2 ** 32, spp=spp // n))
+        log(f"  pass {k + 1}/{n} done")
+    return (total / n).astype(np.float32)
 
 
 def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
@@ -83,7 +105,7 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     t3 = time.perf_counter()
     log(f"frame {step}: rendering {cam.width}x{cam.height} px at {cam.spp} spp on {variant} "
         f"({len(inputs.ribbons)} ribbon(s))")
-    rgba = render_image(mi_scene, scene.simulation.seed, cam.spp)
+    rgba = render_image(mi_scene, scene.simulation.seed, cam.spp, log)
     t4 = time.perf_counter()
     dest = Path(dest) if dest is not None else frame_path(out, step)
     write_exr(dest, {c: rgba[:, :, i] for i, c in enumerate("RGBA")},

@@ -1,0 +1,39 @@
+"""Variant choice and the preview command."""
+from __future__ import annotations
+
+import pytest
+
+from render.errors import RenderError
+from render.variant import KNOWN, choose_variant, requested_variant
+
+
+def test_environment_variable_overrides_scene_variant():
+    assert requested_variant("auto", {"TEARSHEET_VARIANT": "scalar_rgb"}) == "scalar_rgb"
+    assert requested_variant("llvm_ad_rgb", {}) == "llvm_ad_rgb"
+    with pytest.raises(RenderError, match="TEARSHEET_VARIANT"):
+        requested_variant("auto", {"TEARSHEET_VARIANT": "cuda_mono"})
+
+
+def test_auto_choice_logs_the_variant_and_never_crashes_without_cuda(variant):
+    lines = []
+    chosen = choose_variant("auto", env={}, log=lines.append)
+    assert chosen in KNOWN and any(f"variant: {chosen}" in line for line in lines)
+
+
+def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
+    from PIL import Image
+
+    from conftest import scene_with
+    from render.fixtures import write_flat_fixture
+    from render.frame import render_frame
+    from render.preview import write_previews
+
+    for step in (0, 1):
+        scene = scene_with("ref_flat", spp=2, background=(0.1 * (step + 1),) * 3)  # frames differ
+        write_flat_fixture(tmp_path, scene, step)
+        render_frame(scene, tmp_path, step, log=lambda s: None, variant=variant)
+    write_previews(tmp_path, log=lambda s: None)
+    folder = tmp_path / "preview"
+    assert {p.name for p in folder.iterdir()} == {"frame_0000.png", "frame_0001.png", "contact_sheet.png", "animation.gif"}
+    gif = Image.open(folder / "animation.gif")
+    assert gif.n_frames == 2 and Image.open(folder / "frame_0000.png").size == (64, 48)
