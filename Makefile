@@ -7,9 +7,10 @@ NAME  := $(basename $(notdir $(SCENE)))
 OUT   ?= build/$(NAME)
 VENV  := .venv
 PY    := $(VENV)/bin/python
-# Apt packages the project needs: LLVM 19 for Mitsuba's CPU (llvm_*) variants; Debian 12's LLVM 15
-# fails in Mitsuba 3.9 with "Cannot select fminimum".
-APT_PACKAGES := libllvm19
+# Apt packages the project needs: LLVM 19 for Mitsuba's CPU (llvm_*) variants (Debian 12's LLVM 15
+# fails in Mitsuba 3.9 with "Cannot select fminimum"); SuiteSparse to build scikit-sparse (CHOLMOD)
+# and a threaded OpenBLAS for it.
+APT_PACKAGES := libllvm19 libsuitesparse-dev libopenblas0-pthread
 
 # Code each stage's outputs depend on (editing a stage reruns it and everything after it).
 COMMON_SRC := pipeline/scene.py pipeline/fileio.py pipeline/plyio.py pipeline/tolerances.py pipeline/cli.py
@@ -43,7 +44,7 @@ setup-python: $(VENV)/.installed ## the Python package and its dependencies, edi
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,fast]'
 	touch $@
 
 test: $(VENV)/.installed ## run the test suite
