@@ -69,9 +69,61 @@ def growth_exponent(rows: list[dict]) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def _spread(values: list[float]) -> dict:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
+
+
+def bench_texture(out: Path, repeats: int) -> dict:
+    """Turbulence throughput and seconds per texture step of the default scene's last step."""
+    from pipeline.scene import load_scene
+    from pipeline.texture import bake_step, bench_turbulence
+
+    scene = load_scene(ROOT / "scenes" / "default.toml")
+    if not (out / "sim" / ".done").exists():
+        sim.run(scene, out, log=lambda s: None)
+    rates = [bench_turbulence() for _ in range(repeats)]
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        bake_step(scene, out, scene.simulation.steps, log=lambda s: None)
+        times.append(time.perf_counter() - t0)
+    return {"turbulence_mtexel_per_s": statistics.median(rates), "turbulence": _spread(rates),
+            "step_s": statistics.median(times), "step": _spread(times), "octaves": scene.texture.octaves}
+
+
+def bench_render(out: Path, quick: bool) -> dict:
+    """One frame of the default scene's last step at its settings (preview settings when quick)."""
+    from pipeline.scene import load_scene
+    from render.bench import frame_stats
+
+    scene = load_scene(ROOT / "scenes" / "default.toml")
+    runs = [frame_stats(scene, scene.simulation.steps, out, preview=quick) for _ in range(1 if quick else 3)]
+    best = {k: statistics.median(r[k] for r in runs) for k in ("render_s", "outside_s", "samples_per_s",
+                                                                  "overhead_percent")}
+    return {**runs[0], **best, "preview": quick, "render": _spread([r["render_s"] for r in runs]),
+            "outside": _spread([r["outside_s"] for r in runs])}
+
+
+def bench_end_to_end(out: Path) -> dict:
+    """Wall time of `make -j2 frames` on the default scene from a clean build folder."""
+    import shutil
+    import subprocess
+
+    shutil.rmtree(out, ignore_errors=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(["make", "-j2", "--no-print-directory", "frames", f"OUT={out}"], cwd=ROOT,
+                          capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"make frames failed:\n{proc.stderr[-2000:]}")
+    return {"command": "make -j2 frames", "seconds": seconds, "frames": len(list((out / "frames").glob("*.exr")))}
+
+
 def machine() -> dict:
+    from pipeline.solver import cholmod_available
+
     info = {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
-            "numpy": np.__version__}
+            "numpy": np.__version__, "cholmod": cholmod_available()}
     try:
         from threadpoolctl import threadpool_info
         info["blas"] = [f"{d.get('internal_api')} {d.get('version')} ({d.get('num_threads')} threads)"
@@ -99,10 +151,27 @@ def markdown(results: dict) -> str:
                      f"({1e3 * r['spread'][0]:.2f}–{1e3 * r['spread'][1]:.2f}) | "
                      f"{paper if paper is not None else '–'} | "
                      f"{speedup} |")
-    lines += ["", f"Growth exponent of step time against nodes: {results['simulation']['growth_exponent']:.2f}"]
-    for key, title in (("texture", "Texture"), ("render", "Render")):
-        if key in results:
-            lines += ["", f"## {title}", "", "```", json.dumps(results[key], indent=1), "```"]
+    sim_res = results["simulation"]
+    lines += ["", f"Growth exponent of step time against nodes: {sim_res['growth_exponent']:.2f}"
+              + (f" (10k–250k nodes: {sim_res['growth_exponent_large']:.2f})" if "growth_exponent_large" in sim_res else "")]
+    tex = results.get("texture")
+    if tex:
+        lines += ["", "## Texture", "",
+                  f"- 5-octave turbulence bake: {tex['turbulence_mtexel_per_s']:.1f} Mtexel/s "
+                  f"({tex['turbulence']['min']:.1f}–{tex['turbulence']['max']:.1f})",
+                  f"- texture step of the default scene (last step): {tex['step_s']:.3f} s "
+                  f"({tex['step']['min']:.3f}–{tex['step']['max']:.3f})"]
+    ren = results.get("render")
+    if ren:
+        lines += ["", "## Render", "",
+                  f"- variant {ren['variant']}, {ren['width']}x{ren['height']}, {ren['spp']} spp"
+                  + (" (preview settings)" if ren["preview"] else ""),
+                  f"- inside mi.render: {ren['render_s']:.2f} s, {ren['samples_per_s'] / 1e6:.2f} Msamples/s",
+                  f"- outside mi.render: {ren['outside_s']:.3f} s = {ren['overhead_percent']:.1f} % of the render time"]
+    e2e = results.get("end_to_end")
+    if e2e:
+        lines += ["", "## End to end", "", f"- `{e2e['command']}` on the default scene from a clean build: "
+                  f"{e2e['seconds']:.1f} s for {e2e['frames']} frames"]
     return "\n".join(lines) + "\n"
 
 
@@ -126,16 +195,26 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
     results = {"quick": quick, "machine": machine(),
                "simulation": {"rows": rows, "growth_exponent": growth_exponent(rows)}}
-    try:
-        from pipeline.texture import bench_texture
-        results["texture"] = bench_texture(quick=quick)
-    except ImportError:
-        pass
-    try:
-        from render.bench import bench_render
-        results["render"] = bench_render(quick=quick)
-    except ImportError:
-        pass
+    if not quick:
+        big = []
+        for res in (142, 447, 707):  # ≈ 10k, 100k and 250k nodes
+            r = time_simulation(res, 3, 1)
+            big.append(r)
+            print(f"simulation: {r['nodes']} nodes: {r['seconds']['total']:.3f} s/step "
+                  f"(solve {r['seconds']['solve']:.3f}, remesh {1e3 * r['seconds']['remesh']:.2f} ms)", flush=True)
+        rows += big
+        results["simulation"]["growth_exponent_large"] = growth_exponent(big)
+        results["simulation"]["growth_exponent"] = growth_exponent(rows)
+    default_out = args.out / "default"
+    results["texture"] = bench_texture(default_out, repeats=2 if quick else 5)
+    print(f"texture: {results['texture']['turbulence_mtexel_per_s']:.1f} Mtexel/s, "
+          f"{results['texture']['step_s']:.3f} s per step", flush=True)
+    results["render"] = bench_render(default_out, quick)
+    print(f"render: {results['render']['samples_per_s'] / 1e6:.2f} Msamples/s, overhead "
+          f"{results['render']['overhead_percent']:.1f} %", flush=True)
+    if not quick:
+        results["end_to_end"] = bench_end_to_end(args.out / "e2e")
+        print(f"end to end: make -j2 frames {results['end_to_end']['seconds']:.1f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     from pipeline.fileio import write_bytes, write_json
     write_json(args.out / "results.json", results)
