@@ -21,8 +21,9 @@ from .paper import masked, paper_bsdf, register
 
 @dataclass(frozen=True)
 class Look:
-    # The derived camera distance leaves this much room around the sheet (1 = sheet fills the frame).
-    frame_margin: float = 1.12
+    # The derived camera distance leaves this much room around the rest sheet (1 = sheet fills the
+    # frame): torn pieces swing outwards, and the camera stays put for the whole shot.
+    frame_margin: float = 1.4
     # Lights sit this many camera distances from the sheet centre and are this many camera distances
     # wide, in directions (polar angle from +z, azimuth from +x; degrees) from the sheet centre: the
     # key light in front and above, the back light behind and below, mirror images through the

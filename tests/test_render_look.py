@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from conftest import render_rgba, scene_with
+from render.assemble import LOOK
 from render.fixtures import write_flat_fixture
 
 
@@ -40,6 +41,10 @@ def test_derived_camera_frames_the_sheet_with_margin(variant, tmp_path):
     lum = rgba[:, :, :3].mean(axis=2)
     sheet = lum > 0.25
     rows, cols = np.nonzero(sheet)
-    assert sheet.mean() > 0.6
+    # The sheet (wider than the image's 4:3) spans 1/margin of the width; allow a pixel of
+    # partial coverage on each side.
+    w_px = 64 / LOOK.frame_margin
+    h_px = w_px * scene.sheet.height / scene.sheet.width
+    assert (w_px - 2) * (h_px - 2) <= sheet.sum() <= (w_px + 2) * (h_px + 2)
     assert rows.min() > 0 and cols.min() > 0 and rows.max() < 47 and cols.max() < 63
     np.testing.assert_allclose(lum[0, :], 0.18, rtol=1e-4)
