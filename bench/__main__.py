@@ -28,6 +28,11 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER_TABLE = [(64, 98, 0.7), (144, 242, 1.8), (256, 450, 4.9), (400, 722, 12.2), (576, 1058, 22.2)]
 
 
+# Paper sizes: 2:1 sheets with 8 … 24 cells along x give 64 … 576 triangles; 45 gives 1058 nodes.
+# (resolution, index into PAPER_TABLE or None)
+PAPER_SIZES = [(8, 0), (12, 1), (16, 2), (20, 3), (24, 4), (45, None)]
+
+
 def bench_scene(resolution: int, aspect: float = 0.5) -> object:
     """The default scene's set-up on a sheet of 0.297 m × aspect·0.297 m at `resolution` cells
     along x; τ tiny so that every step breaks a node."""
@@ -183,10 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     quick = args.quick
     repeats, steps = (2, 5) if quick else (5, 10)
-    # Paper sizes: 2:1 sheets with 8 … 24 cells along x give 64 … 576 triangles; 45 gives 1058 nodes.
-    sizes = [(8, 0), (12, 1), (16, 2), (20, 3), (24, 4), (45, None)]
     rows = []
-    for res, paper_idx in sizes:
+    for res, paper_idx in PAPER_SIZES:
         r = time_simulation(res, steps, repeats)
         if paper_idx is not None:
             r["paper_triangles"], r["paper_nodes"], r["paper_seconds"] = PAPER_TABLE[paper_idx]

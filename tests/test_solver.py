@@ -1,0 +1,94 @@
+"""Every solver path gives the reference (SuperLU) displacement, including warm-started PCG across
+a remesh; and the bench's quick mode runs (format only, no timing assertions)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline import solver
+from pipeline.fem import stiffness_matrix
+from pipeline.mesh import jittered_mesh
+from pipeline.remesh import break_node
+
+E, NU, T = 4.0e9, 0.3, 1.0e-4
+
+
+def _problem(mesh):
+    K = stiffness_matrix(mesh.pos, mesh.tris, "cst", E, NU, T)
+    n = mesh.n_nodes
+    fixed = np.flatnonzero(mesh.rest[:, 1] < 1e-9)[:2]
+    prescribed = np.zeros(2 * n, dtype=bool)
+    prescribed[2 * fixed] = prescribed[2 * fixed + 1] = True
+    f = np.zeros(2 * n)
+    top = np.flatnonzero(mesh.rest[:, 1] > mesh.rest[:, 1].max() - 1e-9)
+    f[2 * top[0]], f[2 * top[-1]] = -5.0, 5.0
+    return K, f, prescribed
+
+
+@pytest.fixture(scope="module")
+def meshes():
+    m0 = jittered_mesh(0.3, 0.2, 16, 0.3, np.random.default_rng(0))
+    centre = int(np.argmin(np.linalg.norm(m0.rest - [0.15, 0.1], axis=1)))
+    m1 = break_node(m0, centre, np.array([0.0, 1.0])).mesh  # a remeshed sheet: new dofs appended
+    return m0, m1
+
+
+@pytest.mark.parametrize("method", ["splu", "cholmod", "pcg", "auto"])
+def test_every_solver_matches_the_reference(meshes, method):
+    m0, m1 = meshes
+    cache = None
+    for mesh in (m0, m1):  # the second solve warm-starts from the first (pcg) across the remesh
+        K, f, prescribed = _problem(mesh)
+        ref = solver.solve("splu", K, f, prescribed)[0]
+        u, cache = solver.solve(method, K, f, prescribed, cache)
+        assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
+        assert np.all(u[prescribed] == 0.0)
+    if method == "pcg":
+        assert cache.method == "pcg" and cache.iterations > 0 and not cache.factorized
+    if method == "cholmod":
+        assert cache.method == ("cholmod" if solver.cholmod_available() else "splu")
+
+
+def test_prescribed_values_are_imposed(meshes):
+    m0, _ = meshes
+    K, f, prescribed = _problem(m0)
+    values = np.where(prescribed, 1e-4, 0.0)
+    for method in ("splu", "cholmod"):
+        u, _ = solver.solve(method, K, np.zeros_like(f), prescribed, values=values)
+        np.testing.assert_allclose(u[prescribed], 1e-4)
+        # a rigid translation of every fixed dof moves the whole sheet rigidly
+        np.testing.assert_allclose(u, 1e-4, rtol=1e-8)
+
+
+def test_cholmod_reuses_its_analysis_for_an_unchanged_pattern(meshes):
+    if not solver.cholmod_available():
+        pytest.skip("scikit-sparse is not installed (make setup installs it)")
+    m0, _ = meshes
+    K, f, prescribed = _problem(m0)
+    _, c1 = solver.solve("cholmod", K, f, prescribed)
+    _, c2 = solver.solve("cholmod", 1.5 * K, f, prescribed, c1)
+    assert c2.factor.symbolic is c1.factor.symbolic
+
+
+def test_bench_quick_mode_writes_its_results(tmp_path, monkeypatch):
+    import bench.__main__ as bench
+
+    monkeypatch.setattr(bench, "bench_texture", lambda out, repeats: {
+        "turbulence_mtexel_per_s": 1.0, "turbulence": {"min": 1.0, "max": 1.0}, "step_s": 0.1,
+        "step": {"min": 0.1, "max": 0.1}})
+    monkeypatch.setattr(bench, "bench_render", lambda out, quick: {
+        "variant": "x", "width": 1, "height": 1, "spp": 1, "preview": True, "render_s": 1.0,
+        "samples_per_s": 1.0, "outside_s": 0.1, "overhead_percent": 10.0})
+    monkeypatch.setattr(bench, "PAPER_SIZES", [(8, 0), (12, 1)])
+    assert bench.main(["--quick", "--out", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    rows = results["simulation"]["rows"]
+    assert [r["triangles"] for r in rows] == [64, 144]
+    for r in rows:
+        assert set(r["seconds"]) == {"solve", "tensor", "remesh", "write", "total"}
+        assert r["paper_seconds"] > 0 and r["spread"][0] <= r["spread"][1]
+    assert np.isfinite(results["simulation"]["growth_exponent"])
+    md = (tmp_path / "results.md").read_text()
+    assert "| 64 |" in md and "Texture" in md and "Render" in md
