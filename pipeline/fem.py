@@ -3,6 +3,10 @@
 Two models (paper §3.1): "cst", constant-strain triangles in plane stress, and "truss", the paper's
 model where every triangle edge is a bar of stiffness k = E A / l. Both report element stress from
 the displacement gradient with the plane-stress law. Everything is vectorized over elements.
+
+Beyond the paper, an orthotropic law (pipeline.material.Orthotropic: the CST takes its rotated D, a
+truss bar its directional modulus E(φ)) and a per-element stiffness factor (the sheet's formation)
+may be passed; without them every operation is the isotropic one, bit for bit.
 """
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
+from .material import Orthotropic
 from .mesh import signed_areas
 
 
@@ -40,13 +45,22 @@ def strain_displacement(grad: np.ndarray) -> np.ndarray:
     return B
 
 
-def cst_stiffness(points: np.ndarray, tris: np.ndarray, E: float, nu: float, thickness: float
+def elasticity_matrix(E: float, nu: float, law: Orthotropic | None = None) -> np.ndarray:
+    """(3, 3) D in Pa: the orthotropic law's rotated matrix, or the isotropic plane-stress one."""
+    return plane_stress_matrix(E, nu) if law is None else law.matrix()
+
+
+def cst_stiffness(points: np.ndarray, tris: np.ndarray, E: float, nu: float, thickness: float,
+                  law: Orthotropic | None = None, scale: np.ndarray | None = None
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """CST element stiffness: (m, 6, 6) in N/m and the (m, 6) global dof indices."""
+    """CST element stiffness Kₑ = Bᵀ D B t A: (m, 6, 6) in N/m and the (m, 6) global dof indices.
+    law: orthotropic constants (None: isotropic E, ν); scale: (m,) stiffness factor per element."""
     grad, area = shape_gradients(points, tris)
     B = strain_displacement(grad)
-    D = plane_stress_matrix(E, nu)
+    D = elasticity_matrix(E, nu, law)
     Ke = np.transpose(B, (0, 2, 1)) @ (D @ B) * (thickness * area)[:, None, None]
+    if scale is not None:
+        Ke = Ke * scale[:, None, None]
     dofs = np.stack([2 * tris, 2 * tris + 1], axis=-1).reshape(len(tris), 6)
     return Ke, dofs
 
@@ -61,15 +75,22 @@ def bar_stiffness(a: np.ndarray, b: np.ndarray, EA: np.ndarray) -> np.ndarray:
     return np.block([[nn, -nn], [-nn, nn]])
 
 
-def truss_stiffness(points: np.ndarray, tris: np.ndarray, E: float, thickness: float
+def truss_stiffness(points: np.ndarray, tris: np.ndarray, E: float, thickness: float,
+                    law: Orthotropic | None = None, scale: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Truss model: each triangle contributes a bar along each of its edges with cross-section
     A = thickness × area / length (so an equilateral lattice has in-plane modulus E, ν = 1/3).
-    Returns (3m, 4, 4) bar stiffness and (3m, 4) global dof indices."""
+    law: orthotropic constants, each bar then has the directional modulus E(φ) of its direction
+    (an approximation: a lattice's Poisson ratios are set by its geometry); scale: (m,) factor per
+    triangle, for its three bars. Returns (3m, 4, 4) bar stiffness and (3m, 4) global dof indices."""
     area = np.abs(signed_areas(points, tris))
     ends = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
     a, b = points[ends[:, 0]], points[ends[:, 1]]
     length = np.hypot(*(b - a).T)
+    if law is not None:
+        E = law.directional_modulus(b - a)
+    if scale is not None:
+        E = E * np.tile(scale, 3)
     EA = E * thickness * np.tile(area, 3) / length
     Ke = bar_stiffness(a, b, EA)
     dofs = np.stack([2 * ends, 2 * ends + 1], axis=-1).reshape(len(ends), 4)
@@ -85,12 +106,14 @@ def assemble(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray) -> sp.csr_matrix:
 
 
 def stiffness_matrix(points: np.ndarray, tris: np.ndarray, model: str, E: float, nu: float,
-                     thickness: float) -> sp.csr_matrix:
-    """Global (2n, 2n) stiffness K (N/m) of the mesh at `points` for `model` "cst" or "truss"."""
+                     thickness: float, law: Orthotropic | None = None, scale: np.ndarray | None = None
+                     ) -> sp.csr_matrix:
+    """Global (2n, 2n) stiffness K (N/m) of the mesh at `points` for `model` "cst" or "truss";
+    law: orthotropic constants or None (isotropic); scale: (m,) stiffness factor per element."""
     if model == "cst":
-        Ke, dofs = cst_stiffness(points, tris, E, nu, thickness)
+        Ke, dofs = cst_stiffness(points, tris, E, nu, thickness, law, scale)
     elif model == "truss":
-        Ke, dofs = truss_stiffness(points, tris, E, thickness)
+        Ke, dofs = truss_stiffness(points, tris, E, thickness, law, scale)
     else:
         raise ValueError(f"unknown model {model!r}")
     return assemble(2 * len(points), Ke, dofs)
@@ -117,12 +140,14 @@ def solve_static(K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
     return u
 
 
-def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float
-                   ) -> np.ndarray:
+def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float,
+                   law: Orthotropic | None = None, scale: np.ndarray | None = None) -> np.ndarray:
     """(m, 2, 2) Cauchy stress (Pa) of each triangle from the displacement gradient of (n, 2) u,
-    plane-stress law (small strain)."""
+    σ = D ε (small strain), D of the plane-stress law (orthotropic if `law`), times (m,) `scale`."""
     grad, _ = shape_gradients(points, tris)
     B = strain_displacement(grad)
     ue = u[tris].reshape(len(tris), 6)
-    s = (B @ ue[:, :, None])[:, :, 0] @ plane_stress_matrix(E, nu).T
+    s = (B @ ue[:, :, None])[:, :, 0] @ elasticity_matrix(E, nu, law).T
+    if scale is not None:
+        s = s * scale[:, None]
     return np.stack([np.stack([s[:, 0], s[:, 2]], -1), np.stack([s[:, 2], s[:, 1]], -1)], axis=1)

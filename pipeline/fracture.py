@@ -117,3 +117,60 @@ def select_break(zeta: np.ndarray, toughness: float, eligible: np.ndarray | None
         return None
     e = vec[node]
     return Break(node=node, eigenvalue=float(lam[node]), direction=np.array([-e[1], e[0]]))
+
+
+# --- beyond the paper: direction-dependent, per-node toughness and several breaks per step -------
+
+def toughness_principal(zeta: np.ndarray, tau_along: np.ndarray, tau_across: np.ndarray, fibre: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Load ratio and opening normal of each node under the toughness law of pipeline.material:
+    μ = max over unit n of nᵀζn / τ(n), τ(n) = τ_across (n·f)² + τ_along (n·f⊥)², and the maximizing
+    n. With τ_along = τ_across = τ this is λ_max(ζ)/τ and n its eigenvector (paper §3.2.4).
+
+    zeta: (n, 2, 2) N; tau_along, tau_across: (n,) N; fibre: (2,) unit f. Returns μ (n,) and n (n, 2).
+    In the fibre frame τ(n) = nᵀ diag(τ_across, τ_along) n, so μ is the largest eigenvalue of
+    S ζ' S with S = diag(τ_across, τ_along)^(−1/2), and n = S y / |S y| for its eigenvector y.
+    """
+    f = np.asarray(fibre, dtype=np.float64)
+    Q = np.array([[f[0], -f[1]], [f[1], f[0]]])  # columns f, f⊥
+    zf = Q.T @ zeta @ Q
+    S = np.stack([1.0 / np.sqrt(tau_across), 1.0 / np.sqrt(tau_along)], axis=-1)  # (n, 2)
+    M = zf * S[:, :, None] * S[:, None, :]
+    mu, y = principal_max(M)
+    n_f = S * y
+    normal = n_f @ Q.T
+    return mu, normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+def select_breaks(zeta: np.ndarray, tau_along: np.ndarray, tau_across: np.ndarray, fibre: np.ndarray,
+                  rest: np.ndarray, spacing: np.ndarray, max_breaks: int,
+                  eligible: np.ndarray | None = None) -> tuple[Break, ...]:
+    """Up to `max_breaks` nodes whose load ratio μ (toughness_principal) exceeds 1, largest μ first
+    (ties: lowest index), each farther than the larger of their `spacing` from every node already
+    chosen, so that no two breaks share a star and they can be remeshed one after the other.
+
+    zeta: (n, 2, 2) N; tau_along, tau_across: (n,) N; fibre: (2,); rest: (n, 2) m rest positions;
+    spacing: (n,) m, least distance to another break; eligible: (n,) bool. Break.eigenvalue is the
+    opening separation nᵀζn (N); Break.direction is the crack direction ⊥ n.
+    """
+    from .tolerances import TOL
+
+    mu, normal = toughness_principal(zeta, tau_along, tau_across, fibre)
+    if eligible is not None:
+        mu = np.where(eligible, mu, -np.inf)
+    above = np.flatnonzero(mu > 1.0 + TOL.break_margin)
+    order = above[np.argsort(-mu[above], kind="stable")]
+    chosen: list[int] = []
+    for i in order:  # loops over candidates above τ only, and stops after max_breaks
+        if len(chosen) == max_breaks:
+            break
+        if chosen:
+            d = np.linalg.norm(rest[chosen] - rest[i], axis=1)
+            if (d <= np.maximum(spacing[chosen], spacing[i])).any():
+                continue
+        chosen.append(int(i))
+    out = []
+    for i in chosen:
+        n = normal[i]
+        out.append(Break(node=i, eigenvalue=float(n @ zeta[i] @ n), direction=np.array([-n[1], n[0]])))
+    return tuple(out)

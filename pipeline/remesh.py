@@ -304,3 +304,12 @@ def extend_by_parents(values: np.ndarray, result: BreakResult) -> np.ndarray:
         else:
             out.append((1.0 - w) * out[a] + w * out[b])
     return np.array(out, dtype=values.dtype).reshape((len(out),) + values.shape[1:])
+
+
+def extend_labels(labels: np.ndarray, result: BreakResult, none: int = -1) -> np.ndarray:
+    """Per-vertex integer `labels` (n_old,) extended to the appended vertices: a vertex whose two
+    parents carry the same label keeps it (a copy of a labelled node), any other gets `none`."""
+    out = list(labels)
+    for a, b in zip(result.parent_a, result.parent_b):
+        out.append(out[a] if out[a] == out[b] else none)
+    return np.array(out, dtype=labels.dtype)

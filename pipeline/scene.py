@@ -82,17 +82,39 @@ MATERIAL_KEYS = (
     Key("toughness", "float", 1.0, "N", "τ: a node breaks when the largest eigenvalue of its separation "
         "tensor exceeds τ (paper §3.2.4)", _positive, "τ > 0"),
     Key("model", "str", "cst", "", "\"cst\": linear constant-strain triangles in plane stress; "
-        "\"truss\": the paper's model, every triangle edge a bar with k = EA/l", choices=("cst", "truss")),
+        "\"truss\": the paper's model, every triangle edge a bar with k = EA/l (with fibres each bar takes "
+        "the directional modulus E(φ) of its direction)", choices=("cst", "truss")),
+    Key("fibre_angle", "float", 0.0, "deg", "fibre (machine) direction, counter-clockwise from the sheet's x axis",
+        lambda v: -360.0 <= v <= 360.0, "-360 ≤ fibre_angle ≤ 360"),
+    Key("stiffness_ratio", "float", 1.0, "", "r = E along / E across the fibres (1: isotropic; real paper "
+        "1.75–4); E₁ = E√r, E₂ = E/√r, ν₁₂ = ν√r, ν₂₁ = ν/√r, G₁₂ = E/(2(1 + ν)) (Huber; docs/physics.md)",
+        lambda v: 0.05 <= v <= 20.0, "0.05 ≤ stiffness_ratio ≤ 20"),
+    Key("toughness_ratio", "float", 1.0, "", "ρ = τ across / τ along the fibres: a crack that cuts the fibres "
+        "needs τ√ρ, one that runs along them τ/√ρ, in between τ(n) = τ_across (n·f)² + τ_along (n·f⊥)² for "
+        "the opening normal n", lambda v: 0.05 <= v <= 20.0, "0.05 ≤ toughness_ratio ≤ 20"),
+    Key("formation_amplitude", "float", 0.0, "", "a: standard deviation of the log of the formation factor "
+        "exp(a g(x)) that scales stiffness and toughness per element (g: seeded Gaussian field, unit variance; "
+        "0: uniform sheet)", lambda v: 0.0 <= v <= 2.0, "0 ≤ formation_amplitude ≤ 2"),
+    Key("formation_length", "float", 5.0e-3, "m", "correlation length ℓ of the formation field (flocs are mm to cm)",
+        _positive, "> 0"),
+    Key("criterion", "str", "paper", "", "\"paper\": break where λ_max(ζ) > τ (paper §3.2.4; depends on element "
+        "size); \"length_scaled\": break where λ_max(ζ) > τ h/h_ref with h the local element size, so τ/h_ref "
+        "is a toughness per unit length and crack paths converge under refinement", choices=("paper", "length_scaled")),
+    Key("reference_length", "float", 0.0125, "m", "\"length_scaled\" only: the element size h_ref at which τ "
+        "is the paper's τ (the default mesh's cell size)", _positive, "> 0"),
 )
 
 SIMULATION_KEYS = (
     Key("steps", "int", 40, "", "number of steps; step 0 is the unloaded sheet, so steps + 1 meshes are written",
         lambda v: 0 <= v <= 100000, "0 ≤ steps ≤ 100000"),
-    Key("seed", "int", 0, "", "the one seed behind all randomness (jittered mesh, crack noise, render sampler)",
-        lambda v: 0 <= v < 2**32, "0 ≤ seed < 2^32"),
+    Key("seed", "int", 0, "", "the one seed behind all randomness (jittered mesh, formation, crack noise, "
+        "render sampler)", lambda v: 0 <= v < 2**32, "0 ≤ seed < 2^32"),
+    Key("max_breaks_per_step", "int", 1, "", "at most this many nodes break per step, largest load ratio first, "
+        "each farther than 3 local element sizes from the others, remeshed one after the other (paper: 1)",
+        lambda v: 1 <= v <= 10000, "1 ≤ max_breaks_per_step ≤ 10000"),
     Key("solver", "str", "auto", "", "linear solver for F = K u: \"splu\" (SuperLU, direct), \"cholmod\" "
         "(CHOLMOD via scikit-sparse, direct), \"pcg\" (conjugate gradients warm-started from the previous step, "
-        "preconditioned by the last factorization); \"auto\" picks by mesh size (see README)",
+        "preconditioned by the last factorization); \"auto\": cholmod above 20000 free dofs when installed, else splu",
         choices=("auto", "splu", "cholmod", "pcg")),
 )
 
@@ -167,21 +189,38 @@ class FixedPoint:
 
     at: tuple[float, float]
     key: str  # key path for messages, e.g. "[[loads.fixed]][1]"
+    radius: float = 0.0  # m: every node within it is held (0: the nearest node only)
 
 
 @dataclass(frozen=True)
 class ForcePoint:
-    """A point force (N) applied every step at the node nearest `at` (m)."""
+    """A point force (N) applied every step at the node nearest `at` (m), times its load curve:
+    `keys` ((t, scale), ...) with t the step number, linear between keys, clamped (None: scale 1)."""
 
     at: tuple[float, float]
     force: tuple[float, float]
     key: str
+    keys: tuple[tuple[float, float], ...] | None = None
+    radius: float = 0.0  # m: spread over the nodes within it by nodal area (0: the nearest node)
+
+
+@dataclass(frozen=True)
+class GripPoint:
+    """A grip: the node nearest `at` (m) is moved by `displacement` (m per step) times its load curve
+    `keys` (as for forces), a prescribed (Dirichlet) displacement instead of a force."""
+
+    at: tuple[float, float]
+    displacement: tuple[float, float]
+    key: str
+    keys: tuple[tuple[float, float], ...] | None = None
+    radius: float = 0.0  # m: every node within it is gripped (0: the nearest node only)
 
 
 @dataclass(frozen=True)
 class Loads:
     fixed: tuple[FixedPoint, ...]
     force: tuple[ForcePoint, ...]
+    grip: tuple[GripPoint, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -267,35 +306,68 @@ def _parse_point(path: str, keypath: str, value: Any, sheet: Any) -> tuple[float
     return p
 
 
+def _parse_keys(path: str, keypath: str, value: Any) -> tuple[tuple[float, float], ...]:
+    """A load curve: a non-empty list of [t, scale] pairs with strictly increasing t."""
+    def is_number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    ok = (isinstance(value, list) and len(value) > 0
+          and all(isinstance(p, list) and len(p) == 2 and all(is_number(x) for x in p) for p in value))
+    if ok:
+        keys = tuple((float(p[0]), float(p[1])) for p in value)
+        if all(b[0] > a[0] for a, b in zip(keys, keys[1:])):
+            return keys
+    raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
+                     "expected a list of [t, scale] pairs (t = step number, increasing)")
+
+
+_LOAD_ENTRIES = {  # kind: (required keys, optional keys)
+    "fixed": (("at",), ("radius",)),
+    "force": (("at", "force"), ("keys", "radius")),
+    "grip": (("at", "displacement"), ("keys", "radius")),
+}
+_MISSING = {"at": "[x, y] in m", "force": "[fx, fy] in N", "displacement": "[dx, dy] in m per step"}
+
+
 def _parse_loads(path: str, table: Any, sheet: Any) -> Loads:
     if not isinstance(table, dict):
         raise SceneError(f"{path}: [loads] must be a table with [[loads.fixed]] and [[loads.force]] entries")
     for k in table:
-        if k not in ("fixed", "force"):
-            raise SceneError(f"{path}: [loads].{k}: unknown key (known: fixed, force)")
-    fixed, force = [], []
-    for kind, allowed in (("fixed", ("at",)), ("force", ("at", "force"))):
+        if k not in _LOAD_ENTRIES:
+            raise SceneError(f"{path}: [loads].{k}: unknown key (known: {', '.join(_LOAD_ENTRIES)})")
+    parsed: dict[str, list] = {kind: [] for kind in _LOAD_ENTRIES}
+    for kind, (required, optional) in _LOAD_ENTRIES.items():
         entries = table.get(kind, [])
         if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
             raise SceneError(f"{path}: [loads].{kind} must be an array of tables ([[loads.{kind}]])")
+        allowed = required + optional
         for i, e in enumerate(entries, start=1):
             where = f"[[loads.{kind}]][{i}]"
             for k in e:
                 if k not in allowed:
                     raise SceneError(f"{path}: {where}.{k}: unknown key (known: {', '.join(allowed)})")
-            for k in allowed:
+            for k in required:
                 if k not in e:
-                    raise SceneError(f"{path}: {where}.{k}: missing, expected {'[x, y] in m' if k == 'at' else '[fx, fy] in N'}")
+                    raise SceneError(f"{path}: {where}.{k}: missing, expected {_MISSING[k]}")
             at = _parse_point(path, f"{where}.at", e["at"], sheet)
+            keys = _parse_keys(path, f"{where}.keys", e["keys"]) if "keys" in e else None
+            radius = (_coerce(path, f"{where}.radius", Key("radius", "float", 0.0, "m", "", _non_negative, "≥ 0"),
+                              e["radius"]) if "radius" in e else 0.0)
             if kind == "fixed":
-                fixed.append(FixedPoint(at, where))
-            else:
+                parsed[kind].append(FixedPoint(at, where, radius))
+            elif kind == "force":
                 f = _coerce(path, f"{where}.force", Key("force", "vec2", None, "N", ""), e["force"])
-                force.append(ForcePoint(at, f, where))
-    if len(fixed) < 2:
-        raise SceneError(f"{path}: [[loads.fixed]]: {len(fixed)} fixed point(s), expected at least 2 "
+                parsed[kind].append(ForcePoint(at, f, where, keys, radius))
+            else:
+                d = _coerce(path, f"{where}.displacement", Key("displacement", "vec2", None, "m", ""),
+                            e["displacement"])
+                parsed[kind].append(GripPoint(at, d, where, keys, radius))
+    fixed, grips = parsed["fixed"], parsed["grip"]
+    if len(fixed) + len(grips) < 2:
+        what = f"{len(fixed)} fixed point(s)" + (f" and {len(grips)} grip(s)" if grips else "")
+        raise SceneError(f"{path}: [[loads.fixed]]: {what}, expected at least 2 "
                          "to remove the sheet's rigid motion")
-    return Loads(tuple(fixed), tuple(force))
+    return Loads(tuple(fixed), tuple(parsed["force"]), tuple(grips))
 
 
 def parse_scene(text: str, path: str = "<scene>") -> Scene:
@@ -344,6 +416,16 @@ def key_table_markdown() -> str:
             rows.append(f"| `[{section}] {k.name}` | {k.kind} | `{default}` | {k.unit} | {k.doc}.{allowed} |")
     rows.append("| `[[loads.fixed]] at` | vec2 | (at least 2 required) | m | a fixed point, snapped to the "
                 "nearest node (the snap distance is printed). Must be on the sheet. |")
-    rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 | (none) | m, N | a constant force applied every "
-                "step at the node nearest `at`; not on a fixed node. |")
+    rows.append("| `[[loads.fixed]] radius`, `[[loads.force]] radius`, `[[loads.grip]] radius` | float | `0.0` | m | "
+                "the load acts on every node within `radius` of `at` (a force split by nodal area), not just the "
+                "nearest; a point load is singular, so mesh-independent results need a radius. Allowed: ≥ 0. |")
+    rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 | (none) | m, N | a force applied every "
+                "step at the node nearest `at`; not on a fixed node or grip. |")
+    rows.append("| `[[loads.force]] keys` | list of [t, scale] | (scale 1) | step, | load curve: the force "
+                "times scale(t) at step t, linear between keys (t increasing), clamped outside them. |")
+    rows.append("| `[[loads.grip]] at`, `displacement` | vec2, vec2 | (none) | m, m per step | a moving grip: "
+                "the node nearest `at` is displaced by `displacement` every step (prescribed, not a force); "
+                "fixed points and grips together must be at least 2. |")
+    rows.append("| `[[loads.grip]] keys` | list of [t, scale] | (scale 1) | step, | load curve of the grip's "
+                "displacement, as for forces. |")
     return "\n".join(rows)

@@ -9,6 +9,12 @@ Pieces that a crack cuts off with fewer than two fixed points (distinct rest poi
 singular (rigid motion): they are held where they are (u = 0 on all their nodes) and the step
 log says so. Forces on such pieces are ignored. A fixed node that is duplicated stays fixed in both
 copies (the grip holds the paper on both sides of the tear); a force stays on the original node.
+
+Beyond the paper (each off by default, and then the step is the paper's, bit for bit): orthotropic
+fibres and formation (pipeline.material, pipeline.formation) in K and σ; direction-dependent and
+length-scaled toughness and several far-apart breaks per step (fracture.select_breaks); load
+curves per force and moving grips, prescribed displacements that count as anchors like fixed
+nodes and stay on both copies when a tear duplicates them (pipeline.loads).
 """
 from __future__ import annotations
 
@@ -23,17 +29,24 @@ from . import cracks as crk
 from .fem import element_stress, stiffness_matrix
 from .solver import SolverCache, solve
 from .fileio import write_bytes, write_json
-from .fracture import (Break, nodal_forces, principal_max, select_break, separation_tensor, split_stress,
-                       symmetric_eigen)
+from .formation import element_factor, make_formation
+from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
+                       split_stress, symmetric_eigen)
+from .loads import curve_scales
+from .material import fibre_direction, orthotropic_law, toughness_pair
 from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
 from .plyio import ply_bytes
-from .remesh import break_node, extend_by_parents
+from .remesh import break_node, extend_by_parents, extend_labels
 from .scene import Scene
+from .tolerances import TOL
+
 
 
 @dataclass(frozen=True, eq=False)
 class State:
-    """Everything the next step needs. fixed: (n,) bool; force_nodes: (k,) int; forces: (k, 2) N."""
+    """Everything the next step needs. fixed: (n,) bool; force_nodes: (k,) int; forces: (k, 2) N
+    (a force with a radius is several entries, force_load says whose);
+    grip: (n,) int64 index into scene.loads.grip per node, −1 for none (None: the scene has no grips)."""
 
     mesh: Mesh
     fixed: np.ndarray
@@ -43,12 +56,19 @@ class State:
     held: np.ndarray | None = None  # (n,) bool: nodes of loose pieces (derived; None = recompute)
     held_pieces: int = 0
     solver_cache: SolverCache | None = None  # the previous step's factorization and solution
+    grip: np.ndarray | None = None
+    force_load: np.ndarray | None = None  # (k,) int: which [[loads.force]] each force entry belongs to
+
+    @property
+    def anchored(self) -> np.ndarray:
+        """(n,) bool: nodes with a prescribed displacement (fixed or gripped)."""
+        return self.fixed if self.grip is None else self.fixed | (self.grip >= 0)
 
     def with_held(self) -> "State":
         """This state with `held` computed for its topology (pieces change only when a node breaks)."""
         if self.held is not None:
             return self
-        held, count = held_nodes(self.mesh, self.fixed)
+        held, count = held_nodes(self.mesh, self.anchored)
         return replace(self, held=held, held_pieces=count)
 
 
@@ -59,8 +79,10 @@ class StepReport:
     step: int
     zeta_max: np.ndarray
     sigma_max: np.ndarray
-    broken: Break | None = None
+    broken: Break | None = None  # the first break of the step
     crack_id: int | None = None
+    breaks: tuple[Break, ...] = ()  # every break of the step, in the order remeshed
+    crack_ids: tuple[int, ...] = ()
     held_pieces: int = 0
     ignored_forces: int = 0
     seconds: dict = field(default_factory=dict)
@@ -75,28 +97,70 @@ def initial_mesh(scene: Scene) -> Mesh:
     return jittered_mesh(sh.width, sh.height, sh.resolution, sh.jitter, rng)
 
 
+def load_nodes(mesh: Mesh, at: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Nodes a load at `at` (m) acts on and their (k,) weights summing to 1: the nearest node when
+    `radius` is 0, else every node within `radius` (m, rest space) weighted by its lumped area
+    (a third of its triangles' areas), so a spread force is a mesh-independent traction. Also the
+    distance (m) to the nearest node, for the log."""
+    i, dist = nearest_node(mesh.rest, at)
+    if radius == 0.0:
+        return np.array([i], dtype=np.int64), np.ones(1), dist
+    d = np.hypot(mesh.rest[:, 0] - at[0], mesh.rest[:, 1] - at[1])
+    nodes = np.flatnonzero(d <= radius)
+    if len(nodes) == 0:
+        return np.array([i], dtype=np.int64), np.ones(1), dist
+    area = np.abs(signed_areas(mesh.rest, mesh.tris))
+    lumped = np.bincount(mesh.tris.ravel(), weights=np.repeat(area / 3.0, 3), minlength=mesh.n_nodes)
+    w = lumped[nodes]
+    return nodes.astype(np.int64), w / w.sum(), dist
+
+
+def _snap_log(key: str, mesh: Mesh, nodes: np.ndarray, dist: float, radius: float) -> str:
+    if radius == 0.0:
+        i = int(nodes[0])
+        return f"{key}.at snapped to node {i} at {tuple(np.round(mesh.rest[i], 6))} m ({dist * 1e3:.3g} mm away)"
+    return f"{key}.at acts on {len(nodes)} node(s) within {radius * 1e3:.3g} mm"
+
+
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> State:
     """Mesh and snapped loads; raises SceneError for loads that cannot be applied."""
     mesh = initial_mesh(scene)
     fixed = np.zeros(mesh.n_nodes, dtype=bool)
     for fp in scene.loads.fixed:
-        i, dist = nearest_node(mesh.rest, fp.at)
-        log(f"{fp.key}.at snapped to node {i} at {tuple(np.round(mesh.rest[i], 6))} m ({dist * 1e3:.3g} mm away)")
-        fixed[i] = True
-    if fixed.sum() < 2:
+        idx, _, dist = load_nodes(mesh, fp.at, fp.radius)
+        log(_snap_log(fp.key, mesh, idx, dist, fp.radius))
+        fixed[idx] = True
+    if fixed.sum() < 2 and not scene.loads.grip:
         raise scene.error("[[loads.fixed]]", "all fixed points snap to the same node; expected at least 2 "
                           "distinct nodes to remove the sheet's rigid motion (move them apart or refine the mesh)")
-    nodes, forces = [], []
-    for fp in scene.loads.force:
-        i, dist = nearest_node(mesh.rest, fp.at)
-        log(f"{fp.key}.at snapped to node {i} at {tuple(np.round(mesh.rest[i], 6))} m ({dist * 1e3:.3g} mm away)")
-        if fixed[i]:
-            raise scene.error(f"{fp.key}.at", f"snaps to node {i}, which is fixed; expected a free node "
-                              "(a force on a fixed node does nothing)")
-        nodes.append(i)
-        forces.append(fp.force)
+    grip = None
+    if scene.loads.grip:
+        grip = np.full(mesh.n_nodes, -1, dtype=np.int64)
+        for g, gp in enumerate(scene.loads.grip):
+            idx, _, dist = load_nodes(mesh, gp.at, gp.radius)
+            log(_snap_log(gp.key, mesh, idx, dist, gp.radius))
+            if (fixed[idx] | (grip[idx] >= 0)).any():
+                raise scene.error(f"{gp.key}.at", f"acts on node {int(idx[0])}, which is already fixed or gripped; "
+                                  "expected free nodes")
+            grip[idx] = g
+        if (fixed | (grip >= 0)).sum() < 2:
+            raise scene.error("[[loads.grip]]", "fixed points and grips snap to fewer than 2 distinct nodes; "
+                              "expected at least 2 to remove the sheet's rigid motion")
+    anchored = fixed if grip is None else fixed | (grip >= 0)
+    nodes, forces, owner = [], [], []
+    for j, fp in enumerate(scene.loads.force):
+        idx, w, dist = load_nodes(mesh, fp.at, fp.radius)
+        log(_snap_log(fp.key, mesh, idx, dist, fp.radius))
+        if anchored[idx].any():
+            what = "fixed" if fixed[idx].any() else "gripped"
+            raise scene.error(f"{fp.key}.at", f"snaps to node {int(idx[anchored[idx]][0])}, which is {what}; "
+                              f"expected a free node (a force on a {what} node does nothing)")
+        nodes.extend(idx.tolist())
+        forces.extend([fp.force] if fp.radius == 0.0 else (w[:, None] * np.array(fp.force)).tolist())
+        owner.extend([j] * len(idx))
     return State(mesh=mesh, fixed=fixed, force_nodes=np.array(nodes, dtype=np.int64),
-                 forces=np.array(forces, dtype=np.float64).reshape(-1, 2))
+                 forces=np.array(forces, dtype=np.float64).reshape(-1, 2), grip=grip,
+                 force_load=np.array(owner, dtype=np.int64))
 
 
 def held_nodes(mesh: Mesh, fixed: np.ndarray) -> tuple[np.ndarray, int]:
@@ -120,24 +184,81 @@ def nodal_average(tris: np.ndarray, values: np.ndarray, weights: np.ndarray, n_n
     return np.divide(num, den, out=np.zeros(n_nodes), where=den > 0)
 
 
+def is_paper_fracture(scene: Scene) -> bool:
+    """True when the scene's fracture criterion is exactly the paper's (§3.2.4): one break per step
+    at the largest λ_max(ζ) above one uniform τ."""
+    mat = scene.material
+    return (mat.criterion == "paper" and mat.toughness_ratio == 1.0 and mat.formation_amplitude == 0.0
+            and scene.simulation.max_breaks_per_step == 1)
+
+
+def local_element_size(mesh: Mesh) -> np.ndarray:
+    """(n,) local element size h (m) per node: √(2 × mean rest area of its triangles), the cell size
+    of a grid of right triangles whatever the node's valence."""
+    area = np.abs(signed_areas(mesh.rest, mesh.tris))
+    idx = mesh.tris.ravel()
+    total = np.bincount(idx, weights=np.repeat(area, 3), minlength=mesh.n_nodes)
+    count = np.bincount(idx, minlength=mesh.n_nodes)
+    return np.sqrt(2.0 * np.divide(total, count, out=np.zeros(mesh.n_nodes), where=count > 0))
+
+
+def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-node toughness (n,) along and across the fibres (N) and (n,) local element size h (m):
+    τ_along, τ_across of pipeline.material, times the area-weighted formation factor of the node's
+    triangles, times h/h_ref for the "length_scaled" criterion."""
+    mat = scene.material
+    n = mesh.n_nodes
+    h = local_element_size(mesh)
+    scale = np.ones(n)
+    if factor is not None:
+        area = np.abs(signed_areas(mesh.rest, mesh.tris))
+        scale = nodal_average(mesh.tris, factor, area, n)
+    if mat.criterion == "length_scaled":
+        scale = scale * h / mat.reference_length
+    along, across = toughness_pair(mat)
+    return along * scale, across * scale, h
+
+
+def _prescribed_values(state: State, scene: Scene, k: int, held: np.ndarray) -> np.ndarray:
+    """(2n,) prescribed displacements (m) at step k: each grip's displacement times its load curve."""
+    n = state.mesh.n_nodes
+    values = np.zeros((n, 2))
+    gripped = (state.grip >= 0) & ~held
+    per_grip = np.array([g.displacement for g in scene.loads.grip]) * \
+        curve_scales(tuple(g.keys for g in scene.loads.grip), k)[:, None]
+    values[gripped] = per_grip[state.grip[gripped]]
+    return values.ravel()
+
+
 def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     """One simulation step k ≥ 1 (pure: returns the new state and what happened)."""
     mat = scene.material
     t0 = time.perf_counter()
     state = state.with_held()
     mesh, n, held, n_held = state.mesh, state.mesh.n_nodes, state.held, state.held_pieces
-    K = stiffness_matrix(mesh.pos, mesh.tris, mat.model, mat.youngs_modulus, mat.poisson_ratio, mat.thickness)
+    law = orthotropic_law(mat)
+    formation = make_formation(scene.simulation.seed, mat.formation_amplitude, mat.formation_length)
+    factor = element_factor(formation, mesh.rest, mesh.tris)
+    K = stiffness_matrix(mesh.pos, mesh.tris, mat.model, mat.youngs_modulus, mat.poisson_ratio, mat.thickness,
+                         law, factor)
     f = np.zeros(2 * n)
     active = ~held[state.force_nodes]
-    np.add.at(f, 2 * state.force_nodes[active], state.forces[active, 0])
-    np.add.at(f, 2 * state.force_nodes[active] + 1, state.forces[active, 1])
-    prescribed = np.repeat(state.fixed | held, 2)
-    u, cache = solve(scene.simulation.solver, K, f, prescribed, state.solver_cache)
+    forces = state.forces
+    if any(fp.keys for fp in scene.loads.force):
+        scales = curve_scales(tuple(fp.keys for fp in scene.loads.force), k)
+        owner = state.force_load if state.force_load is not None else np.arange(len(forces))
+        forces = forces * scales[owner][:, None]
+    np.add.at(f, 2 * state.force_nodes[active], forces[active, 0])
+    np.add.at(f, 2 * state.force_nodes[active] + 1, forces[active, 1])
+    prescribed = np.repeat(state.anchored | held, 2)
+    values = None if state.grip is None else _prescribed_values(state, scene, k, held)
+    u, cache = solve(scene.simulation.solver, K, f, prescribed, state.solver_cache, values=values)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
 
     ref, cur = mesh.pos, mesh.pos + u
-    sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio)
+    sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor)
     plus, minus = split_stress(sigma)
     area = signed_areas(ref, mesh.tris)
     volume = area * mat.thickness
@@ -148,22 +269,34 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     moved = mesh.with_(pos=cur)
     t2 = time.perf_counter()
 
-    brk = select_break(zeta, mat.toughness)
-    fixed, cracks, crack_id = state.fixed, state.cracks, None
-    if brk is not None:
+    if is_paper_fracture(scene):
+        brk = select_break(zeta, mat.toughness)
+        candidates = () if brk is None else (brk,)
+    else:
+        tau_along, tau_across, h = node_toughness(scene, mesh, factor)
+        candidates = select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
+                                   TOL.break_separation * h, scene.simulation.max_breaks_per_step)
+    fixed, grip, cracks = state.fixed, state.grip, state.cracks
+    done, ids = [], []
+    for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
         result = break_node(moved, brk.node, brk.direction)
         if result is None:
-            brk = None
-        else:
-            zeta_max = extend_by_parents(zeta_max, result)
-            sigma_max = extend_by_parents(sigma_max, result)
-            fixed = extend_by_parents(fixed, result)
-            moved = result.mesh
-            cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
+            continue
+        zeta_max = extend_by_parents(zeta_max, result)
+        sigma_max = extend_by_parents(sigma_max, result)
+        fixed = extend_by_parents(fixed, result)
+        if grip is not None:
+            grip = extend_labels(grip, result)
+        moved = result.mesh
+        cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
+        done.append(brk)
+        ids.append(crack_id)
     t3 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
-                      held=held if brk is None else None, held_pieces=n_held, solver_cache=cache)
-    report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=brk, crack_id=crack_id,
+                      held=held if not done else None, held_pieces=n_held, solver_cache=cache, grip=grip,
+                      force_load=state.force_load)
+    report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=done[0] if done else None,
+                        crack_id=ids[0] if ids else None, breaks=tuple(done), crack_ids=tuple(ids),
                         held_pieces=n_held, ignored_forces=int((~active).sum()),
                         seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2})
     return new_state, report
@@ -216,6 +349,9 @@ def run(scene: Scene, out_dir: str | Path, log: Callable[[str], None] = print) -
         if k > 0:
             b = report.broken
             what = (f"broke node {b.node} (ζ = {b.eigenvalue:.4g} N, crack {report.crack_id})" if b else "no break")
+            if len(report.breaks) > 1:
+                what = (f"broke {len(report.breaks)} nodes " + ", ".join(
+                    f"{x.node} (ζ = {x.eigenvalue:.4g} N, crack {c})" for x, c in zip(report.breaks, report.crack_ids)))
             extra = f", holding {report.held_pieces} loose piece(s)" if report.held_pieces else ""
             extra += f", ignoring {report.ignored_forces} force(s) on them" if report.ignored_forces else ""
             log(f"step {k}/{steps}: {state.mesh.n_nodes} nodes, {state.mesh.n_tris} triangles, {what}{extra}, "

@@ -17,6 +17,9 @@ class Tolerances:
     fan_margin: float = 0.15
     # An eigenvalue above tau by at least this relative amount is needed for a break (guards ties at tau).
     break_margin: float = 0.0
+    # Two nodes may break in one step only when farther apart (rest space) than this many local
+    # element sizes: their stars then share no triangle and each is remeshed on its own.
+    break_separation: float = 3.0
 
 
 TOL = Tolerances()
