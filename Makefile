@@ -9,20 +9,21 @@ VENV  := .venv
 PY    := $(VENV)/bin/python
 # Apt packages the project needs: LLVM 19 for Mitsuba's CPU (llvm_*) variants (Debian 12's LLVM 15
 # fails in Mitsuba 3.9 with "Cannot select fminimum"); SuiteSparse to build scikit-sparse (CHOLMOD)
-# and a threaded OpenBLAS for it.
-APT_PACKAGES := libllvm19 libsuitesparse-dev libopenblas0-pthread
+# and a threaded OpenBLAS for it; SLURM and munge for `make farm ENGINE=slurm` and its integration test.
+APT_PACKAGES := libllvm19 libsuitesparse-dev libopenblas0-pthread slurm-wlm munge
 
 # Code each stage's outputs depend on (editing a stage reruns it and everything after it).
 COMMON_SRC := pipeline/scene.py pipeline/fileio.py pipeline/plyio.py pipeline/tolerances.py pipeline/cli.py
 SIM_SRC    := $(COMMON_SRC) pipeline/mesh.py pipeline/fem.py pipeline/fracture.py pipeline/remesh.py \
-              pipeline/cracks.py pipeline/simulate.py
+              pipeline/cracks.py pipeline/simulate.py pipeline/solver.py pipeline/material.py \
+              pipeline/formation.py pipeline/loads.py
 TEX_SRC    := $(COMMON_SRC) pipeline/exrio.py $(wildcard pipeline/texture*.py pipeline/noise*.py pipeline/ribbon*.py)
 RENDER_SRC := $(COMMON_SRC) pipeline/exrio.py $(wildcard render/*.py)
 # Number of steps of the scene, read by the one scene parser (recursive '=': only run when used).
 STEPS = $(shell $(PY) -m pipeline steps $(SCENE))
 STEP_IDS = $(shell seq -f '%04g' 0 $(STEPS))
 
-.PHONY: help setup setup-system setup-python test sim textures frames preview references bench clean
+.PHONY: help setup setup-system setup-python test sim textures frames preview references bench farm clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
@@ -64,6 +65,9 @@ $(OUT)/tex/step_%/manifest.json: $(OUT)/sim/.done $(TEX_SRC)
 textures: $(OUT)/sim/.done ## bake torn-edge ribbons and alpha maps, one job per step
 	@$(MAKE) --no-print-directory $(TEXTURES)
 
+# The manifests are the texture targets: keep them even though frames reach them through a chain.
+.PRECIOUS: $(OUT)/tex/step_%/manifest.json
+
 # --- render: one target per frame ---------------------------------------------------------------
 FRAMES = $(foreach k,$(STEP_IDS),$(OUT)/frames/frame_$(k).exr)
 $(OUT)/frames/frame_%.exr: $(OUT)/tex/step_%/manifest.json $(RENDER_SRC)
@@ -77,6 +81,16 @@ preview: frames ## tonemapped PNGs, a contact sheet and an animation under OUT/p
 
 references: $(VENV)/.installed ## re-render the image-test references under tests/references/
 	$(PY) -m render references
+
+# --- render farm: the same jobs on SLURM, as an Open Job Description job, or with make -j ---------
+ENGINE ?= local
+FARM_FLAGS = $(if $(PARTITION),--partition $(PARTITION)) $(if $(TIME_LIMIT),--time-limit $(TIME_LIMIT)) \
+             $(if $(CPUS_PER_TASK),--cpus-per-task $(CPUS_PER_TASK)) $(if $(MEM),--mem $(MEM)) \
+             $(if $(RETRIES),--retries $(RETRIES)) $(if $(TIMEOUT),--timeout $(TIMEOUT)) \
+             $(if $(filter 0 no,$(WAIT)),--no-wait)
+
+farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION TIME_LIMIT CPUS_PER_TASK MEM RETRIES TIMEOUT WAIT=0)
+	$(PY) -m farm run $(SCENE) --engine $(ENGINE) --out $(OUT) $(FARM_FLAGS)
 
 bench: $(VENV)/.installed ## measure every stage: build/bench/results.{json,md} (QUICK=1: reduced set)
 	$(PY) -m bench $(if $(filter-out 0,$(QUICK)),--quick,)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
 import sys
 from dataclasses import dataclass, field
@@ -158,13 +159,27 @@ RENDER_KEYS = (
         _rgb_nonneg, "each channel ≥ 0"),
 )
 
+FARM_KEYS = (
+    Key("partition", "str", "", "", "SLURM partition of the farm's jobs (\"\": the cluster's default)"),
+    Key("time_limit", "int", 0, "min", "wall-clock limit per task (0: the partition's or queue's limit)",
+        _non_negative, "≥ 0"),
+    Key("cpus_per_task", "int", 1, "cores", "CPU cores per task; also the render's thread count",
+        lambda v: 1 <= v <= 4096, "1 ≤ cpus_per_task ≤ 4096"),
+    Key("mem", "int", 0, "MiB", "memory per task (0: the cluster's default)", _non_negative, "≥ 0"),
+    Key("retries", "int", 1, "", "extra attempts of a failing task before it is reported",
+        lambda v: 0 <= v <= 10, "0 ≤ retries ≤ 10"),
+)
+
 SECTIONS: dict[str, tuple[Key, ...]] = {
     "sheet": SHEET_KEYS,
     "material": MATERIAL_KEYS,
     "simulation": SIMULATION_KEYS,
     "texture": TEXTURE_KEYS,
     "render": RENDER_KEYS,
+    "farm": FARM_KEYS,
 }
+# Sections that do not change any output: left out of the scene digest.
+UNDIGESTED = ("farm",)
 
 
 # --- the parsed scene ---------------------------------------------------------------------------
@@ -179,8 +194,9 @@ Material = _section_class("Material", MATERIAL_KEYS)
 Simulation = _section_class("Simulation", SIMULATION_KEYS)
 Texture = _section_class("Texture", TEXTURE_KEYS)
 Render = _section_class("Render", RENDER_KEYS)
+Farm = _section_class("Farm", FARM_KEYS)
 _SECTION_CLASSES = {"sheet": Sheet, "material": Material, "simulation": Simulation,
-                    "texture": Texture, "render": Render}
+                    "texture": Texture, "render": Render, "farm": Farm}
 
 
 @dataclass(frozen=True)
@@ -225,7 +241,8 @@ class Loads:
 
 @dataclass(frozen=True)
 class Scene:
-    """A validated scene. `digest` is the SHA-256 of the file's bytes (recorded in outputs)."""
+    """A validated scene. `digest` is the SHA-256 of its content (every section but [farm], as
+    canonical JSON: comments, layout and farm settings do not change it), recorded in outputs."""
 
     path: str
     name: str
@@ -236,6 +253,7 @@ class Scene:
     simulation: Any
     texture: Any
     render: Any
+    farm: Any = Farm()
 
     def error(self, key: str, message: str) -> SceneError:
         """A SceneError about `key` of this scene file."""
@@ -390,8 +408,13 @@ def parse_scene(text: str, path: str = "<scene>") -> Scene:
             raise SceneError(f"{path}: [render].transmittance = {_fmt(list(r.transmittance))}, expected "
                              f"reflectance + transmittance ≤ 1 per channel (channel {c} sums to "
                              f"{r.reflectance[c] + r.transmittance[c]:g})")
-    return Scene(path=path, name=Path(path).stem, digest=hashlib.sha256(text.encode()).hexdigest(),
-                 loads=loads, **parts)
+    return Scene(path=path, name=Path(path).stem, digest=content_digest(doc), loads=loads, **parts)
+
+
+def content_digest(doc: dict) -> str:
+    """SHA-256 of the parsed scene `doc` without the UNDIGESTED sections, as canonical JSON."""
+    content = {k: v for k, v in doc.items() if k not in UNDIGESTED}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def load_scene(path: str | Path) -> Scene:

@@ -25,6 +25,12 @@ def _frame(args: argparse.Namespace) -> int:
     from .frame import render_frame
 
     scene = load_scene(args.scene)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise RenderError(f"--threads {args.threads}: expected ≥ 1")
+        import drjit as dr
+
+        dr.set_thread_count(args.threads)  # Dr.Jit reads no environment variable for its pool size
     render_frame(scene, args.out or default_out(scene.name), args.step, preview=args.preview, log=_log)
     return 0
 
@@ -60,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--step", type=int, required=True, help="step number N (reads sim/ and tex/step_NNNN/)")
     s.add_argument("--out", type=Path, help="build folder (default build/<scene name>)")
     s.add_argument("--preview", action="store_true", help="low quality: quarter size, at most 4 spp")
+    s.add_argument("--threads", type=int, default=None,
+                   help="render threads (default: one per core); frames do not depend on it")
     s.set_defaults(func=_frame)
     s = sub.add_parser("preview", help="tonemapped PNGs, a contact sheet and a GIF under OUT/preview/")
     s.add_argument("scene", help="scene TOML file")

@@ -91,3 +91,17 @@ def test_missing_scene_file_is_one_line(cli, tmp_path):
     proc = cli("pipeline", "simulate", str(tmp_path / "nope.toml"))
     assert proc.returncode == 2
     assert re.fullmatch(r"error: .*nope\.toml: no such scene file\n", proc.stderr)
+
+
+def test_digest_ignores_layout_comments_and_farm_settings_but_not_content():
+    base = parse_scene(MINIMAL_SCENE, "a.toml").digest
+    assert parse_scene("# a comment\n" + MINIMAL_SCENE.replace("width = 0.2", "width   =   0.2"), "b.toml").digest == base
+    assert parse_scene(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 4\npartition = \"gpu\"\n", "c.toml").digest == base
+    assert parse_scene(MINIMAL_SCENE.replace("seed = 7", "seed = 8"), "d.toml").digest != base
+
+
+def test_farm_section_is_validated():
+    with pytest.raises(SceneError, match=r"\[farm\].cpus_per_task = 0, expected 1 ≤ cpus_per_task"):
+        parse_scene(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 0\n", "s.toml")
+    scene = parse_scene(MINIMAL_SCENE + "\n[farm]\nretries = 2\n", "s.toml")
+    assert scene.farm.retries == 2 and scene.farm.cpus_per_task == 1
