@@ -73,12 +73,19 @@ def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | 
         Kc = sp.csc_matrix(Kff)
         Kc.sort_indices()
         pattern = (Kc.indptr, Kc.indices)
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
         if previous is not None and previous.kind == "cholmod" and _same_pattern(previous.pattern, pattern):
             symbolic = previous.symbolic
         else:
             symbolic = analyze(Kc, ordering_method="amd")
-        f = symbolic.cholesky(Kc)
-        return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern)
+        try:
+            f = symbolic.cholesky(Kc)
+            return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern)
+        except CholmodNotPositiveDefiniteError:
+            # K lost definiteness (elements inverted after long plastic deformation): pivoted LU.
+            lu = splu(Kc, permc_spec="MMD_AT_PLUS_A")
+            return Factor(solve=lu.solve, free=free, kind="splu")
     lu = splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
               options={"SymmetricMode": True})
     return Factor(solve=lu.solve, free=free, kind="splu")

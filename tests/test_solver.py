@@ -92,3 +92,19 @@ def test_bench_quick_mode_writes_its_results(tmp_path, monkeypatch):
     assert np.isfinite(results["simulation"]["growth_exponent"])
     md = (tmp_path / "results.md").read_text()
     assert "| 64 |" in md and "Texture" in md and "Render" in md
+
+
+def test_indefinite_matrix_falls_back_to_pivoted_lu():
+    if not solver.cholmod_available():
+        pytest.skip("scikit-sparse is not installed (make setup installs it)")
+    import scipy.sparse as sp
+
+    mesh = jittered_mesh(0.3, 0.2, 40, 0.3, np.random.default_rng(1))  # large enough for supernodal LLᵀ
+    K, f, prescribed = _problem(mesh)
+    shift = 0.5 * np.median(K.diagonal())
+    K = sp.csr_matrix(K - shift * sp.identity(K.shape[0]))  # symmetric, not positive definite
+    u, cache = solver.solve("cholmod", K, f, prescribed)
+    free = ~prescribed
+    residual = (K @ u - f)[free]
+    assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm(f)
+    assert cache.method == "splu"
