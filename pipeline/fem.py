@@ -51,11 +51,12 @@ def elasticity_matrix(E: float, nu: float, law: Orthotropic | None = None) -> np
 
 
 def cst_stiffness(points: np.ndarray, tris: np.ndarray, E: float, nu: float, thickness: float,
-                  law: Orthotropic | None = None, scale: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  law: Orthotropic | None = None, scale: np.ndarray | None = None,
+                  geometry: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """CST element stiffness Kₑ = Bᵀ D B t A: (m, 6, 6) in N/m and the (m, 6) global dof indices.
-    law: orthotropic constants (None: isotropic E, ν); scale: (m,) stiffness factor per element."""
-    grad, area = shape_gradients(points, tris)
+    law: orthotropic constants (None: isotropic E, ν); scale: (m,) stiffness factor per element;
+    geometry: `shape_gradients(points, tris)` when the caller has it already."""
+    grad, area = shape_gradients(points, tris) if geometry is None else geometry
     B = strain_displacement(grad)
     D = elasticity_matrix(E, nu, law)
     Ke = np.transpose(B, (0, 2, 1)) @ (D @ B) * (thickness * area)[:, None, None]
@@ -105,18 +106,48 @@ def assemble(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray) -> sp.csr_matrix:
     return sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(n_dofs, n_dofs)).tocsr()
 
 
+def element_matrices(points: np.ndarray, tris: np.ndarray, model: str, E: float, nu: float,
+                     thickness: float, law: Orthotropic | None = None, scale: np.ndarray | None = None,
+                     geometry: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Element stiffness matrices and their dof indices for `model` "cst" or "truss" (see
+    `cst_stiffness`, `truss_stiffness`)."""
+    if model == "cst":
+        return cst_stiffness(points, tris, E, nu, thickness, law, scale, geometry)
+    if model == "truss":
+        return truss_stiffness(points, tris, E, thickness, law, scale)
+    raise ValueError(f"unknown model {model!r}")
+
+
 def stiffness_matrix(points: np.ndarray, tris: np.ndarray, model: str, E: float, nu: float,
                      thickness: float, law: Orthotropic | None = None, scale: np.ndarray | None = None
                      ) -> sp.csr_matrix:
     """Global (2n, 2n) stiffness K (N/m) of the mesh at `points` for `model` "cst" or "truss";
     law: orthotropic constants or None (isotropic); scale: (m,) stiffness factor per element."""
-    if model == "cst":
-        Ke, dofs = cst_stiffness(points, tris, E, nu, thickness, law, scale)
-    elif model == "truss":
-        Ke, dofs = truss_stiffness(points, tris, E, thickness, law, scale)
-    else:
-        raise ValueError(f"unknown model {model!r}")
+    Ke, dofs = element_matrices(points, tris, model, E, nu, thickness, law, scale)
     return assemble(2 * len(points), Ke, dofs)
+
+
+def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray, f: np.ndarray,
+                values: np.ndarray | None = None) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The free block K_ff (CSC) and right-hand side f_f − K_fp u_p, assembled straight from the
+    element matrices (one sparse conversion, no slicing of the full K).
+
+    Ke: (k, d, d); dofs: (k, d); free: (n_dofs,) bool; f: (n_dofs,) N; values: (n_dofs,) prescribed
+    displacements (m) or None for zero."""
+    index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int32)
+    d = dofs.shape[1]
+    local = index[dofs]  # (k, d) reduced index of each element dof, −1 where prescribed
+    rows = np.repeat(local, d, axis=1).ravel()
+    cols = np.tile(local, (1, d)).ravel()
+    keep = (rows >= 0) & (cols >= 0)
+    k = int(free.sum())
+    Kff = sp.csc_matrix((Ke.ravel()[keep], (rows[keep], cols[keep])), shape=(k, k))
+    rhs = f[free].copy()
+    if values is not None and np.any(values[~free] != 0.0):
+        ue = np.where(free[dofs], 0.0, values[dofs])  # each element's prescribed displacements
+        r = np.einsum("kij,kj->ki", Ke, ue)
+        rhs -= np.bincount(dofs.ravel(), weights=r.ravel(), minlength=n_dofs)[free]
+    return Kff, rhs
 
 
 def solve_static(K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
@@ -141,10 +172,12 @@ def solve_static(K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
 
 
 def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float,
-                   law: Orthotropic | None = None, scale: np.ndarray | None = None) -> np.ndarray:
+                   law: Orthotropic | None = None, scale: np.ndarray | None = None,
+                   geometry: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(m, 2, 2) Cauchy stress (Pa) of each triangle from the displacement gradient of (n, 2) u,
-    σ = D ε (small strain), D of the plane-stress law (orthotropic if `law`), times (m,) `scale`."""
-    grad, _ = shape_gradients(points, tris)
+    σ = D ε (small strain), D of the plane-stress law (orthotropic if `law`), times (m,) `scale`;
+    geometry: `shape_gradients(points, tris)` when the caller has it already."""
+    grad, _ = shape_gradients(points, tris) if geometry is None else geometry
     B = strain_displacement(grad)
     ue = u[tris].reshape(len(tris), 6)
     s = (B @ ue[:, :, None])[:, :, 0] @ elasticity_matrix(E, nu, law).T

@@ -52,17 +52,19 @@ def barycentric_matrices(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
 
 
 def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarray, sigma: np.ndarray,
-                 volume: np.ndarray) -> np.ndarray:
+                 volume: np.ndarray, grad: np.ndarray | None = None) -> np.ndarray:
     """Forces (N) that the element stress exerts on each corner (paper eq. 6–7):
     fᵢ = −(s/2) Σⱼ pⱼ Σₖ Σₗ βⱼₗ βᵢₖ σₖₗ, with β from the reference positions of the step's solve,
     p the deformed positions and s the element volume (m³).
 
-    ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (m, 2, 2) Pa; volume: (m,) m³.
+    ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (m, 2, 2) Pa; volume: (m,) m³;
+    grad: the shape gradients of the reference triangles, (m, 3, 2), if the caller has them.
     Returns (m, 3, 2).
     """
     from .fem import shape_gradients
 
-    beta, _ = shape_gradients(ref_points, tris)  # β's spatial columns, (m, 3, 2): βᵢₖ = ∂Nᵢ/∂xₖ
+    # β's spatial columns, (m, 3, 2): βᵢₖ = ∂Nᵢ/∂xₖ
+    beta = shape_gradients(ref_points, tris)[0] if grad is None else grad
     # Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (m, 2, 2); then fᵢ = −(s/2) Σₖ βᵢₖ (Fg σᵀ)_{·k}.
     Fg = np.transpose(cur_points[tris], (0, 2, 1)) @ beta
     return -0.5 * volume[:, None, None] * (beta @ np.transpose(Fg @ np.transpose(sigma, (0, 2, 1)), (0, 2, 1)))

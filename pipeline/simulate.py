@@ -26,8 +26,8 @@ from typing import Callable
 import numpy as np
 
 from . import cracks as crk
-from .fem import element_stress, stiffness_matrix
-from .solver import SolverCache, solve
+from .fem import element_matrices, element_stress, free_system, shape_gradients
+from .solver import SolverCache, solve_free
 from .fileio import write_bytes, write_json
 from .formation import element_factor, make_formation
 from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
@@ -240,8 +240,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     law = orthotropic_law(mat)
     formation = make_formation(scene.simulation.seed, mat.formation_amplitude, mat.formation_length)
     factor = element_factor(formation, mesh.rest, mesh.tris)
-    K = stiffness_matrix(mesh.pos, mesh.tris, mat.model, mat.youngs_modulus, mat.poisson_ratio, mat.thickness,
-                         law, factor)
+    geometry = shape_gradients(mesh.pos, mesh.tris)  # shared by stiffness, stress and nodal forces
+    Ke, dofs = element_matrices(mesh.pos, mesh.tris, mat.model, mat.youngs_modulus, mat.poisson_ratio,
+                                mat.thickness, law, factor, geometry)
     f = np.zeros(2 * n)
     active = ~held[state.force_nodes]
     forces = state.forces
@@ -253,17 +254,18 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     np.add.at(f, 2 * state.force_nodes[active] + 1, forces[active, 1])
     prescribed = np.repeat(state.anchored | held, 2)
     values = None if state.grip is None else _prescribed_values(state, scene, k, held)
-    u, cache = solve(scene.simulation.solver, K, f, prescribed, state.solver_cache, values=values)
+    Kff, rhs = free_system(2 * n, Ke, dofs, ~prescribed, f, values)
+    u, cache = solve_free(scene.simulation.solver, Kff, rhs, ~prescribed, state.solver_cache, values)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
 
     ref, cur = mesh.pos, mesh.pos + u
-    sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor)
+    sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor, geometry)
     plus, minus = split_stress(sigma)
-    area = signed_areas(ref, mesh.tris)
+    grad, area = geometry
     volume = area * mat.thickness
-    zeta = separation_tensor(mesh.tris, nodal_forces(ref, cur, mesh.tris, plus, volume),
-                             nodal_forces(ref, cur, mesh.tris, minus, volume), n)
+    zeta = separation_tensor(mesh.tris, nodal_forces(ref, cur, mesh.tris, plus, volume, grad),
+                             nodal_forces(ref, cur, mesh.tris, minus, volume, grad), n)
     zeta_max, _ = principal_max(zeta)
     sigma_max = nodal_average(mesh.tris, symmetric_eigen(sigma)[1], area, n)
     moved = mesh.with_(pos=cur)

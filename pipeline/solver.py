@@ -125,16 +125,24 @@ def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
     K: (N, N) sparse stiffness (N/m); f: (N,) loads (N); prescribed: (N,) bool; cache: the previous
     step's SolverCache or None. Returns u (N,) in m and the new cache.
     """
-    N = K.shape[0]
     free = ~prescribed
-    u = np.zeros(N) if values is None else np.where(prescribed, values, 0.0)
-    if not free.any():
-        return u, SolverCache(u=u, factor=None, method=method, factorized=False)
     K = sp.csr_matrix(K)
     Kff = K[free][:, free]
     rhs = f[free]
     if prescribed.any() and values is not None:
-        rhs = rhs - K[free][:, prescribed] @ u[prescribed]
+        rhs = rhs - K[free][:, prescribed] @ np.asarray(values)[prescribed]
+    return solve_free(method, Kff, rhs, free, cache, values)
+
+
+def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
+               cache: SolverCache | None = None, values: np.ndarray | None = None
+               ) -> tuple[np.ndarray, SolverCache]:
+    """Solve the free block Kff x = rhs (k = free.sum() unknowns) by `method` and return the full
+    u (N,): x on the free dofs, `values` (or 0) on the others; and the new cache."""
+    N = len(free)
+    u = np.zeros(N) if values is None else np.where(free, 0.0, values)
+    if not free.any():
+        return u, SolverCache(u=u, factor=None, method=method, factorized=False)
     if method == "auto":
         method = "cholmod" if free.sum() > AUTO_DIRECT_DOFS and cholmod_available() else "splu"
     direct = "cholmod" if method == "cholmod" else "splu"

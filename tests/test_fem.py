@@ -97,3 +97,19 @@ def test_reactions_cancel_applied_loads(model):
         return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     moment = cross(p[fixed_nodes], r[fixed_nodes]).sum() + cross(p, f.reshape(-1, 2)).sum()
     assert abs(moment) < 1e-9
+
+
+def test_free_system_equals_the_sliced_global_matrix():
+    from pipeline.fem import cst_stiffness, free_system
+
+    mesh = jittered_mesh(0.3, 0.2, 8, 0.3, np.random.default_rng(2))
+    Ke, dofs = cst_stiffness(mesh.rest, mesh.tris, E, NU, T)
+    n = 2 * mesh.n_nodes
+    K = assemble(n, Ke, dofs)
+    rng = np.random.default_rng(3)
+    free = rng.uniform(size=n) > 0.2
+    f = rng.normal(size=n)
+    values = np.where(free, 0.0, rng.normal(scale=1e-4, size=n))
+    Kff, rhs = free_system(n, Ke, dofs, free, f, values)
+    np.testing.assert_allclose(Kff.toarray(), K[free][:, free].toarray(), rtol=1e-12, atol=1e-6)
+    np.testing.assert_allclose(rhs, f[free] - K[free][:, ~free] @ values[~free], rtol=1e-10, atol=1e-9)
