@@ -49,39 +49,50 @@ def _cross(a: np.ndarray, b: np.ndarray) -> float:
 
 
 class _Editor:
-    """Mutable working copy of a mesh for the few local edits of one break."""
+    """Mutable working copy of the neighbourhood of one break: the triangles touching the broken
+    node's one-ring (the cut never reaches further), edited locally and merged back at the end, so
+    the cost of a break does not grow with the sheet. Vertex data is read from the mesh's arrays;
+    new vertices go into short lists."""
 
-    def __init__(self, mesh: Mesh):
-        self.rest = [mesh.rest]
-        self.pos = [mesh.pos]
-        self.tris = mesh.tris.copy()
-        self.origin = [mesh.origin]
-        self.n = mesh.n_nodes
+    def __init__(self, mesh: Mesh, node: int, bounds: tuple[np.ndarray, np.ndarray] | None = None):
+        self.mesh = mesh
         self.n0 = mesh.n_nodes
+        self.n = mesh.n_nodes
+        self.new_rest: list[np.ndarray] = []
+        self.new_pos: list[np.ndarray] = []
+        self.new_origin: list[int] = []
         self.parents: list[tuple[int, int, float]] = []
-        self._rest_cache: np.ndarray | None = None
+        flat = mesh.tris.ravel()
+        ring = np.zeros(mesh.n_nodes, dtype=bool)
+        ring[mesh.tris[np.flatnonzero(flat == node) // 3].ravel()] = True
+        self.local = np.unique(np.flatnonzero(ring[flat]) // 3)  # global ids of the edited triangles
+        self.tris = mesh.tris[self.local].copy()
+        if bounds is None:
+            bounds = (np.array([mesh.rest[:, 0].min(), mesh.rest[:, 1].min()]),
+                      np.array([mesh.rest[:, 0].max(), mesh.rest[:, 1].max()]))
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        self.sheet_bounds = (lo, hi, TOL.same_point * float(np.linalg.norm(hi - lo)))
 
     # vertex data -------------------------------------------------------------------------------
-    def _flat(self) -> None:
-        if len(self.pos) > 1:
-            self.rest = [np.concatenate(self.rest)]
-            self.pos = [np.concatenate(self.pos)]
-            self.origin = [np.concatenate(self.origin)]
-
     def P(self, v: int) -> np.ndarray:
-        self._flat()
-        return self.pos[0][v]
+        return self.mesh.pos[v] if v < self.n0 else self.new_pos[v - self.n0]
+
+    def R(self, v: int) -> np.ndarray:
+        return self.mesh.rest[v] if v < self.n0 else self.new_rest[v - self.n0]
+
+    def origin(self, v: int) -> int:
+        return int(self.mesh.origin[v]) if v < self.n0 else self.new_origin[v - self.n0]
 
     def add_vertex(self, a: int, b: int, w: float, same_origin: bool) -> int:
-        self._flat()
-        rest = (1.0 - w) * self.rest[0][a] + w * self.rest[0][b]
-        pos = (1.0 - w) * self.pos[0][a] + w * self.pos[0][b]
         if w == 0.0:  # exact copies keep bit-identical coordinates
-            rest, pos = self.rest[0][a].copy(), self.pos[0][a].copy()
+            rest, pos = self.R(a).copy(), self.P(a).copy()
+        else:
+            rest = (1.0 - w) * self.R(a) + w * self.R(b)
+            pos = (1.0 - w) * self.P(a) + w * self.P(b)
         v = self.n
-        self.rest.append(rest[None])
-        self.pos.append(pos[None])
-        self.origin.append(np.array([self.origin[0][a] if same_origin else v], dtype=np.int64))
+        self.new_rest.append(rest)
+        self.new_pos.append(pos)
+        self.new_origin.append(self.origin(a) if same_origin else v)
         self.parents.append((a, b, w))
         self.n += 1
         return v
@@ -97,7 +108,7 @@ class _Editor:
         return int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
 
     def triangle_with_half_edge(self, a: int, b: int) -> int | None:
-        """The triangle holding directed edge a→b, or None (a→b is then on the boundary... or absent)."""
+        """The (local) triangle holding directed edge a→b, or None."""
         t = self.tris
         hit = ((t[:, 0] == a) & (t[:, 1] == b)) | ((t[:, 1] == a) & (t[:, 2] == b)) | ((t[:, 2] == a) & (t[:, 0] == b))
         idx = np.flatnonzero(hit)
@@ -107,16 +118,15 @@ class _Editor:
         return self.triangle_with_half_edge(a, b) is None or self.triangle_with_half_edge(b, a) is None
 
     def is_crack_edge(self, a: int, b: int) -> bool:
-        """A boundary edge whose twin (same rest points, opposite side) is in the mesh too."""
-        self._flat()
-        o = self.origin[0]
-        ga, gb = o[a], o[b]
-        t = self.tris
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            twin = (o[t[:, i]] == gb) & (o[t[:, j]] == ga) & ~((t[:, i] == b) & (t[:, j] == a))
-            if twin.any():
-                return True
-        return False
+        """A boundary edge that is not on the sheet's outline: both rest ends on one side of the
+        sheet's rectangle means outline (an interior edge cannot join two points of one side)."""
+        lo, hi, eps = self.sheet_bounds
+        ra, rb = self.R(a), self.R(b)
+        for axis in (0, 1):
+            for bound in (lo[axis], hi[axis]):
+                if abs(ra[axis] - bound) <= eps and abs(rb[axis] - bound) <= eps:
+                    return False
+        return True
 
     def replace_tri(self, t: int, tri: tuple[int, int, int]) -> None:
         self.tris[t] = tri
@@ -173,8 +183,18 @@ class _Editor:
         return len(fans) > 1
 
     def result(self) -> tuple[Mesh, np.ndarray, np.ndarray, np.ndarray]:
-        self._flat()
-        mesh = Mesh(rest=self.rest[0], pos=self.pos[0], tris=self.tris, origin=self.origin[0])
+        m = self.mesh
+        k = len(self.local)
+        tris = m.tris.copy()
+        tris[self.local] = self.tris[:k]
+        tris = np.concatenate([tris, self.tris[k:]])
+        if self.new_pos:
+            rest = np.concatenate([m.rest, np.array(self.new_rest)])
+            pos = np.concatenate([m.pos, np.array(self.new_pos)])
+            origin = np.concatenate([m.origin, np.array(self.new_origin, dtype=np.int64)])
+        else:
+            rest, pos, origin = m.rest, m.pos, m.origin
+        mesh = Mesh(rest=rest, pos=pos, tris=tris, origin=origin)
         if self.parents:
             pa, pb, w = (np.array(c) for c in zip(*self.parents))
         else:
@@ -272,10 +292,12 @@ def _cut_half_line(ed: _Editor, v: int, d: np.ndarray) -> int | None:
     return ed.split_edge(a, b, w)
 
 
-def break_node(mesh: Mesh, node: int, direction: np.ndarray) -> BreakResult | None:
+def break_node(mesh: Mesh, node: int, direction: np.ndarray,
+               bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BreakResult | None:
     """Break `node` along unit `direction` (2,), current coordinates. None if no cut is possible
-    (a degenerate star); otherwise the remeshed mesh and its new crack edges."""
-    ed = _Editor(mesh)
+    (a degenerate star); otherwise the remeshed mesh and its new crack edges. bounds: the sheet's
+    rest rectangle (lower-left, upper-right corners, m), taken from the mesh when None."""
+    ed = _Editor(mesh, node, bounds)
     d = np.asarray(direction, dtype=np.float64)
     d = d / np.linalg.norm(d)
     ends = []
@@ -297,19 +319,23 @@ def break_node(mesh: Mesh, node: int, direction: np.ndarray) -> BreakResult | No
 def extend_by_parents(values: np.ndarray, result: BreakResult) -> np.ndarray:
     """Per-vertex `values` (n_old, ...) extended to the vertices a break appended, each interpolated
     from its parents in order (a parent may itself be new). Booleans take the AND of the parents."""
-    out = list(values)
-    for a, b, w in zip(result.parent_a, result.parent_b, result.weight):
+    n = len(values)
+    out = np.empty((n + len(result.weight),) + values.shape[1:], dtype=values.dtype)
+    out[:n] = values
+    for k, (a, b, w) in enumerate(zip(result.parent_a, result.parent_b, result.weight)):
         if values.dtype == bool:
-            out.append(out[a] and out[b])
+            out[n + k] = out[a] & out[b]
         else:
-            out.append((1.0 - w) * out[a] + w * out[b])
-    return np.array(out, dtype=values.dtype).reshape((len(out),) + values.shape[1:])
+            out[n + k] = (1.0 - w) * out[a] + w * out[b]
+    return out
 
 
 def extend_labels(labels: np.ndarray, result: BreakResult, none: int = -1) -> np.ndarray:
     """Per-vertex integer `labels` (n_old,) extended to the appended vertices: a vertex whose two
     parents carry the same label keeps it (a copy of a labelled node), any other gets `none`."""
-    out = list(labels)
-    for a, b in zip(result.parent_a, result.parent_b):
-        out.append(out[a] if out[a] == out[b] else none)
-    return np.array(out, dtype=labels.dtype)
+    n = len(labels)
+    out = np.empty(n + len(result.parent_a), dtype=labels.dtype)
+    out[:n] = labels
+    for k, (a, b) in enumerate(zip(result.parent_a, result.parent_b)):
+        out[n + k] = out[a] if out[a] == out[b] else none
+    return out

@@ -269,8 +269,6 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     zeta_max, _ = principal_max(zeta)
     sigma_max = nodal_average(mesh.tris, symmetric_eigen(sigma)[1], area, n)
     moved = mesh.with_(pos=cur)
-    t2 = time.perf_counter()
-
     if is_paper_fracture(scene):
         brk = select_break(zeta, mat.toughness)
         candidates = () if brk is None else (brk,)
@@ -278,10 +276,11 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         tau_along, tau_across, h = node_toughness(scene, mesh, factor)
         candidates = select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
                                    TOL.break_separation * h, scene.simulation.max_breaks_per_step)
+    t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows
     fixed, grip, cracks = state.fixed, state.grip, state.cracks
     done, ids = [], []
     for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
-        result = break_node(moved, brk.node, brk.direction)
+        result = break_node(moved, brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
         if result is None:
             continue
         zeta_max = extend_by_parents(zeta_max, result)
