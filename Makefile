@@ -23,7 +23,7 @@ RENDER_SRC := $(COMMON_SRC) pipeline/exrio.py $(wildcard render/*.py)
 STEPS = $(shell $(PY) -m pipeline steps $(SCENE))
 STEP_IDS = $(shell seq -f '%04g' 0 $(STEPS))
 
-.PHONY: help setup setup-system setup-python test sim textures frames preview references bench farm clean
+.PHONY: help setup setup-system setup-python test sim textures frames preview previews references bench farm clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
@@ -91,6 +91,21 @@ FARM_FLAGS = $(if $(PARTITION),--partition $(PARTITION)) $(if $(TIME_LIMIT),--ti
 
 farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION TIME_LIMIT CPUS_PER_TASK MEM RETRIES TIMEOUT WAIT=0)
 	$(PY) -m farm run $(SCENE) --engine $(ENGINE) --out $(OUT) $(FARM_FLAGS)
+
+# --- README previews: contact sheets of the example scenes ---------------------------------------
+PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break
+PREVIEW_EVERY  := 5
+previews: $(VENV)/.installed ## docs/previews/<scene>.png: contact sheets of the example scenes (every 5th step, preview quality)
+	@set -e; mkdir -p docs/previews; for s in $(PREVIEW_SCENES); do \
+	  out=build/previews/$$s; rm -rf $$out; \
+	  $(PY) -m pipeline simulate scenes/$$s.toml --out $$out > /dev/null; \
+	  for k in $$(seq 0 $(PREVIEW_EVERY) $$($(PY) -m pipeline steps scenes/$$s.toml)); do \
+	    $(PY) -m pipeline texture scenes/$$s.toml --step $$k --out $$out > /dev/null; \
+	    $(PY) -m render frame scenes/$$s.toml --step $$k --out $$out --preview > /dev/null; \
+	  done; \
+	  $(PY) -m render preview scenes/$$s.toml --out $$out > /dev/null; \
+	  cp $$out/preview/contact_sheet.png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \
+	done
 
 bench: $(VENV)/.installed ## measure every stage: build/bench/results.{json,md} (QUICK=1: reduced set)
 	$(PY) -m bench $(if $(filter-out 0,$(QUICK)),--quick,)

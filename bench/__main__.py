@@ -9,7 +9,6 @@ repeated runs, with its spread (min–max). QUICK=1 (or --quick) runs a reduced 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -30,7 +29,9 @@ PAPER_TABLE = [(64, 98, 0.7), (144, 242, 1.8), (256, 450, 4.9), (400, 722, 12.2)
 
 # Paper sizes: 2:1 sheets with 8 … 24 cells along x give 64 … 576 triangles; 45 gives 1058 nodes.
 # (resolution, index into PAPER_TABLE or None)
-PAPER_SIZES = [(8, 0), (12, 1), (16, 2), (20, 3), (24, 4), (45, None)]
+# The paper's node counts do not follow from its element counts on any triangulation we know, so its
+# last row (576 elements, 1058 nodes) is compared twice: by triangles (24) and by nodes (45).
+PAPER_SIZES = [(8, 0), (12, 1), (16, 2), (20, 3), (24, 4), (45, 4)]
 
 
 def bench_scene(resolution: int, aspect: float = 0.5) -> object:
@@ -84,8 +85,7 @@ def bench_texture(out: Path, repeats: int) -> dict:
     from pipeline.texture import bake_step, bench_turbulence
 
     scene = load_scene(ROOT / "scenes" / "default.toml")
-    if not (out / "sim" / ".done").exists():
-        sim.run(scene, out, log=lambda s: None)
+    sim.run(scene, out, log=lambda s: None)  # fresh: an older build may be from another scene version
     rates = [bench_turbulence() for _ in range(repeats)]
     times = []
     for _ in range(repeats):
@@ -145,16 +145,18 @@ def markdown(results: dict) -> str:
              f"Machine: {results['machine']['cpus']} CPUs, {results['machine']['platform']}, numpy "
              f"{results['machine']['numpy']}, BLAS {results['machine']['blas']}", "",
              "## Simulation, per step (median; every step breaks a node)", "",
-             "| triangles | nodes | solve ms | tensor ms | remesh ms | write ms | step ms (spread) | paper s | speed-up |",
+             "| triangles | nodes | solve ms | tensor ms | remesh ms | write ms | step ms (spread) | paper s (row) | speed-up |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["simulation"]["rows"]:
         s = r["seconds"]
         paper = r.get("paper_seconds")
         speedup = f"{paper / s['total']:.0f}x" if paper is not None else "–"
+        paper_cell = "–" if paper is None else (
+            f"{paper} ({r['paper_triangles']} el., {r['paper_nodes']} nodes; same {r['matched_by']})")
         lines.append(f"| {r['triangles']} | {r['nodes']} | {1e3 * s['solve']:.2f} | {1e3 * s['tensor']:.2f} | "
                      f"{1e3 * s['remesh']:.2f} | {1e3 * s['write']:.2f} | {1e3 * s['total']:.2f} "
                      f"({1e3 * r['spread'][0]:.2f}–{1e3 * r['spread'][1]:.2f}) | "
-                     f"{paper if paper is not None else '–'} | "
+                     f"{paper_cell} | "
                      f"{speedup} |")
     sim_res = results["simulation"]
     lines += ["", f"Growth exponent of step time against nodes: {sim_res['growth_exponent']:.2f}"
@@ -193,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         r = time_simulation(res, steps, repeats)
         if paper_idx is not None:
             r["paper_triangles"], r["paper_nodes"], r["paper_seconds"] = PAPER_TABLE[paper_idx]
+            r["matched_by"] = "nodes" if r["nodes"] == r["paper_nodes"] else "triangles"
         rows.append(r)
         print(f"simulation: {r['triangles']} triangles, {r['nodes']} nodes: {1e3 * r['seconds']['total']:.2f} ms/step",
               flush=True)
@@ -201,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     if not quick:
         big = []
         for res in (142, 447, 707):  # ≈ 10k, 100k and 250k nodes
-            r = time_simulation(res, 3, 1)
+            r = time_simulation(res, 5, 1)
             big.append(r)
             print(f"simulation: {r['nodes']} nodes: {r['seconds']['total']:.3f} s/step "
                   f"(solve {r['seconds']['solve']:.3f}, remesh {1e3 * r['seconds']['remesh']:.2f} ms)", flush=True)

@@ -22,7 +22,8 @@ def make(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def test_help_lists_every_entry_point():
     out = make("help").stdout
-    for target in ("setup", "test", "sim", "textures", "frames", "preview", "bench", "references", "clean"):
+    for target in ("setup", "test", "sim", "textures", "frames", "preview", "previews", "bench", "references",
+                   "farm", "clean"):
         assert f"\n{target} " in "\n" + out or out.startswith(f"{target} "), target
 
 
