@@ -60,13 +60,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run_command(parser: argparse.ArgumentParser, argv: list[str] | None,
+                user_errors: tuple[type[BaseException], ...] = (SceneError,)) -> int:
+    """Parse `argv` and run the chosen command's `func`: `user_errors` (bad input) become one line
+    on stderr and exit 2, OSError one line and exit 1, Ctrl-C exit 130 — never a traceback.
+    Shared by the pipeline, render and farm command lines."""
+    args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except SceneError as exc:
+    except user_errors as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_command(build_parser(), argv)

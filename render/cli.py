@@ -5,9 +5,9 @@ exits 1 when the images differ significantly."""
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from pipeline.cli import run_command
 from pipeline.scene import SceneError, load_scene
 
 from .errors import RenderError
@@ -88,15 +88,4 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (SceneError, RenderError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return run_command(build_parser(), argv, (SceneError, RenderError))

@@ -9,8 +9,9 @@ import pytest
 
 from pipeline.fem import element_stress, plane_stress_matrix, solve_static, stiffness_matrix, truss_stiffness
 from pipeline.material import Orthotropic, orthotropic_law
-from pipeline.mesh import boundary_half_edges, grid_mesh, jittered_mesh
+from pipeline.mesh import grid_mesh, jittered_mesh
 from pipeline.scene import Material
+from tests.test_fem import _tension_loads
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 
@@ -48,14 +49,6 @@ def test_stiffness_ratio_one_is_the_isotropic_path():
     np.testing.assert_allclose(iso.matrix(), plane_stress_matrix(E, NU), rtol=0, atol=1e-12 * E)
 
 
-def _uniaxial_loads(points, tris, length, traction):
-    f = np.zeros(2 * len(points))
-    for a, b in boundary_half_edges(tris):
-        if np.isclose(points[a, 0], length) and np.isclose(points[b, 0], length):
-            half = 0.5 * traction * T * abs(points[b, 1] - points[a, 1])
-            f[2 * a] += half
-            f[2 * b] += half
-    return f
 
 
 @pytest.mark.parametrize("angle", [0.0, 90.0, 30.0])  # along, across and rotated fibres
@@ -66,7 +59,7 @@ def test_orthotropic_patch_uniform_tension_gives_analytic_strains(angle, mesh_ki
     p, t = mesh.rest, mesh.tris
     law = _law(2.5, angle)
     K = stiffness_matrix(p, t, "cst", E, NU, T, law)
-    f = _uniaxial_loads(p, t, L, s)
+    f = _tension_loads(p, t, L, s)
     # ε = S σ with σ = (s, 0, 0): prescribe the exact displacement on the left edge (which carries the
     # reaction traction) so shear coupling of rotated fibres is free; the rest follows from F = K u.
     exact = p @ _analytic_strain(law, np.array([[s, 0.0], [0.0, 0.0]])).T  # u = ε x (symmetric gradient)

@@ -135,3 +135,22 @@ def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
     assert n_pieces >= 2 and held_seen
     sim.run(scene, tmp_path, log=lines.append)
     assert any("holding" in line and "loose piece" in line for line in lines)
+
+
+def test_step_ply_reads_in_trimesh(default_run):
+    import trimesh
+
+    (out, _), _ = default_run
+    fields, faces = read_ply(out / "sim" / "step_0020.ply")
+    mesh = trimesh.load(out / "sim" / "step_0020.ply", process=False)
+    assert len(mesh.vertices) == len(fields["x"])
+    np.testing.assert_array_equal(mesh.faces, faces)
+    np.testing.assert_allclose(mesh.vertices[:, 0], fields["x"])
+
+
+def test_outputs_have_ordinary_file_permissions(default_run):
+    from pipeline.fileio import FILE_MODE
+
+    (out, _), _ = default_run
+    for p in (out / "sim").iterdir():
+        assert p.stat().st_mode & 0o777 == FILE_MODE, p
