@@ -27,7 +27,6 @@ import numpy as np
 
 from . import cracks as crk
 from .fem import element_matrices, element_stress, free_system, shape_gradients
-from .solver import SolverCache, solve_free
 from .fileio import write_bytes, write_json
 from .formation import element_factor, make_formation
 from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
@@ -38,8 +37,8 @@ from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, sign
 from .plyio import ply_bytes
 from .remesh import break_node, extend_by_parents, extend_labels
 from .scene import Scene
+from .solver import SolverCache, solve_free, wants_lower
 from .tolerances import TOL
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -254,8 +253,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     np.add.at(f, 2 * state.force_nodes[active] + 1, forces[active, 1])
     prescribed = np.repeat(state.anchored | held, 2)
     values = None if state.grip is None else _prescribed_values(state, scene, k, held)
-    Kff, rhs = free_system(2 * n, Ke, dofs, ~prescribed, f, values)
-    u, cache = solve_free(scene.simulation.solver, Kff, rhs, ~prescribed, state.solver_cache, values)
+    lower = wants_lower(scene.simulation.solver, int((~prescribed).sum()))
+    Kff, rhs = free_system(2 * n, Ke, dofs, ~prescribed, f, values, lower)
+    u, cache = solve_free(scene.simulation.solver, Kff, rhs, ~prescribed, state.solver_cache, values, lower)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
 

@@ -64,9 +64,28 @@ def _same_pattern(a: tuple | None, b: tuple) -> bool:
     return a is not None and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
 
 
-def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | None = None) -> Factor:
+def resolve_method(method: str, n_free: int) -> str:
+    """The solver `method` stands for: "auto" is "cholmod" above AUTO_DIRECT_DOFS free dofs when
+    scikit-sparse is installed, else "splu"; "cholmod" without scikit-sparse is "splu"."""
+    if method == "auto":
+        method = "cholmod" if n_free > AUTO_DIRECT_DOFS else "splu"
+    if method == "cholmod" and not cholmod_available():
+        return "splu"
+    return method
+
+
+def _full(lower: sp.spmatrix) -> sp.csc_matrix:
+    """The symmetric matrix whose lower triangle is `lower`."""
+    return sp.csc_matrix(lower + sp.tril(lower, -1).T)
+
+
+def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | None = None,
+              lower: bool = False) -> Factor:
     """Factorize the free block: "cholmod" when available (reusing `previous`'s symbolic analysis
-    when the pattern is the same), else SuperLU."""
+    when the pattern is the same), else SuperLU. lower: Kff holds only its lower triangle (all
+    that CHOLMOD reads)."""
+    if lower and not (kind == "cholmod" and cholmod_available()):
+        Kff, lower = _full(Kff), False
     if kind == "cholmod" and cholmod_available():
         from sksparse.cholmod import analyze
 
@@ -84,7 +103,7 @@ def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | 
             return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern)
         except CholmodNotPositiveDefiniteError:
             # K lost definiteness (elements inverted after long plastic deformation): pivoted LU.
-            lu = splu(Kc, permc_spec="MMD_AT_PLUS_A")
+            lu = splu(_full(Kc) if lower else Kc, permc_spec="MMD_AT_PLUS_A")
             return Factor(solve=lu.solve, free=free, kind="splu")
     lu = splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
               options={"SymmetricMode": True})
@@ -118,6 +137,11 @@ def _preconditioner(factor: Factor, free: np.ndarray, diag: np.ndarray) -> Linea
     return LinearOperator((k, k), matvec=apply, dtype=np.float64)
 
 
+def wants_lower(method: str, n_free: int) -> bool:
+    """Whether `method` needs only the lower triangle of the free block (CHOLMOD reads no more)."""
+    return resolve_method(method, n_free) == "cholmod"
+
+
 def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
           cache: SolverCache | None = None, values: np.ndarray | None = None) -> tuple[np.ndarray, SolverCache]:
     """Solve K u = f with the `prescribed` dofs at `values` (default 0) by `method`.
@@ -135,16 +159,18 @@ def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
 
 
 def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
-               cache: SolverCache | None = None, values: np.ndarray | None = None
+               cache: SolverCache | None = None, values: np.ndarray | None = None, lower: bool = False
                ) -> tuple[np.ndarray, SolverCache]:
     """Solve the free block Kff x = rhs (k = free.sum() unknowns) by `method` and return the full
-    u (N,): x on the free dofs, `values` (or 0) on the others; and the new cache."""
+    u (N,): x on the free dofs, `values` (or 0) on the others; and the new cache. lower: Kff holds
+    only its lower triangle (enough for "cholmod"; see `wants_lower`)."""
     N = len(free)
     u = np.zeros(N) if values is None else np.where(free, 0.0, values)
     if not free.any():
         return u, SolverCache(u=u, factor=None, method=method, factorized=False)
-    if method == "auto":
-        method = "cholmod" if free.sum() > AUTO_DIRECT_DOFS and cholmod_available() else "splu"
+    method = resolve_method(method, int(free.sum()))
+    if lower and method != "cholmod":
+        Kff, lower = _full(Kff), False
     direct = "cholmod" if method == "cholmod" else "splu"
     if method == "pcg" and cache is not None and cache.factor is not None:
         x0 = np.zeros(N)
@@ -162,7 +188,7 @@ def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
             return u, SolverCache(u=u, factor=cache.factor, method="pcg", iterations=iterations[0], factorized=False)
         direct = cache.factor.kind  # not converged: factorize afresh with the same library
     previous = cache.factor if cache is not None else None
-    factor = factorize(Kff, free, "cholmod" if method in ("cholmod", "pcg") else direct, previous)
+    factor = factorize(Kff, free, "cholmod" if method in ("cholmod", "pcg") else direct, previous, lower)
     u[free] = factor.solve(rhs)
     used = "pcg" if method == "pcg" else factor.kind
     return u, SolverCache(u=u, factor=factor if method in ("pcg", "cholmod") else None, method=used)

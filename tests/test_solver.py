@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 
 from pipeline import solver
@@ -108,3 +109,22 @@ def test_indefinite_matrix_falls_back_to_pivoted_lu():
     residual = (K @ u - f)[free]
     assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm(f)
     assert cache.method == "splu"
+
+
+@pytest.mark.parametrize("method", ["splu", "cholmod", "pcg"])
+def test_lower_triangle_system_gives_the_same_solution(meshes, method):
+    from pipeline.fem import cst_stiffness, free_system
+
+    m0, _ = meshes
+    Ke, dofs = cst_stiffness(m0.pos, m0.tris, E, NU, T)
+    K, f, prescribed = _problem(m0)
+    free = ~prescribed
+    full, rhs = free_system(len(free), Ke, dofs, free, f)
+    low, rhs_low = free_system(len(free), Ke, dofs, free, f, lower=True)
+    assert low.nnz < 0.6 * full.nnz
+    dense = full.toarray()  # equal up to summation order: entries that cancel to ~0 differ by ulps
+    np.testing.assert_allclose((low + low.T - sp.diags(low.diagonal())).toarray(), dense, rtol=1e-12,
+                               atol=1e-15 * np.abs(dense).max())
+    ref = solver.solve_free("splu", full, rhs, free)[0]
+    u = solver.solve_free(method, low, rhs_low, free, lower=True)[0]
+    assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
