@@ -62,7 +62,9 @@ def time_simulation(resolution: int, steps: int, repeats: int) -> dict:
         per_run.append(rows)
     phases = ["solve", "tensor", "remesh", "write", "total"]
     med = {p: statistics.median(r[p] for rows in per_run for r in rows) for p in phases}
-    totals = [statistics.median(r["total"] for r in rows) for rows in per_run]
+    # spread: the slowest and fastest run's median step when repeated, else the step times themselves
+    totals = ([statistics.median(r["total"] for r in rows) for rows in per_run] if repeats > 1
+              else [r["total"] for r in per_run[0]])
     return {"resolution": resolution, "nodes": n0, "triangles": m0, "steps": steps, "repeats": repeats,
             "breaks_per_step": statistics.mean(r["broke"] for rows in per_run for r in rows),
             "seconds": med, "spread": [min(totals), max(totals)]}
