@@ -437,7 +437,7 @@ def key_table_markdown() -> str:
             default = "derived" if k.default is None else _fmt(k.default)
             allowed = f" Allowed: {k.expected}." if k.expected else ""
             rows.append(f"| `[{section}] {k.name}` | {k.kind} | `{default}` | {k.unit} | {k.doc}.{allowed} |")
-    rows.append("| `[[loads.fixed]] at` | vec2 | (at least 2 required) | m | a fixed point, snapped to the "
+    rows.append("| `[[loads.fixed]] at` | vec2 | (at least 2 fixed points or grips) | m | a fixed point, snapped to the "
                 "nearest node (the snap distance is printed). Must be on the sheet. |")
     rows.append("| `[[loads.fixed]] radius`, `[[loads.force]] radius`, `[[loads.grip]] radius` | float | `0.0` | m | "
                 "the load acts on every node within `radius` of `at` (a force split by nodal area), not just the "
