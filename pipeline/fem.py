@@ -128,14 +128,17 @@ def stiffness_matrix(points: np.ndarray, tris: np.ndarray, model: str, E: float,
 
 
 def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray, f: np.ndarray,
-                values: np.ndarray | None = None, lower: bool = False) -> tuple[sp.csc_matrix, np.ndarray]:
+                values: np.ndarray | None = None, lower: bool = False, index: np.ndarray | None = None
+                ) -> tuple[sp.csc_matrix, np.ndarray]:
     """The free block K_ff (CSC) and right-hand side f_f − K_fp u_p, assembled straight from the
     element matrices (one sparse conversion, no slicing of the full K).
 
     Ke: (k, d, d); dofs: (k, d); free: (n_dofs,) bool; f: (n_dofs,) N; values: (n_dofs,) prescribed
     displacements (m) or None for zero; lower: keep only the lower triangle (half the entries, all
-    a Cholesky factorization reads)."""
-    index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int32)
+    a Cholesky factorization reads); index: (n_dofs,) position of each free dof in the system
+    (−1 where prescribed; default: free dofs in increasing order), e.g. a fill-reducing order."""
+    if index is None:
+        index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int32)
     d = dofs.shape[1]
     local = index[dofs]  # (k, d) reduced index of each element dof, −1 where prescribed
     rows = np.repeat(local, d, axis=1).ravel()
@@ -143,11 +146,13 @@ def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray,
     keep = (cols >= 0) & (rows >= cols) if lower else (rows >= 0) & (cols >= 0)
     k = int(free.sum())
     Kff = sp.csc_matrix((Ke.ravel()[keep], (rows[keep], cols[keep])), shape=(k, k))
-    rhs = f[free].copy()
+    g = f.copy()
     if values is not None and np.any(values[~free] != 0.0):
         ue = np.where(free[dofs], 0.0, values[dofs])  # each element's prescribed displacements
         r = np.einsum("kij,kj->ki", Ke, ue)
-        rhs -= np.bincount(dofs.ravel(), weights=r.ravel(), minlength=n_dofs)[free]
+        g -= np.bincount(dofs.ravel(), weights=r.ravel(), minlength=n_dofs)
+    rhs = np.empty(k)
+    rhs[index[free]] = g[free]
     return Kff, rhs
 
 

@@ -11,11 +11,22 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _outer_components(a: np.ndarray) -> np.ndarray:
+    """The three distinct entries (xx, xy, yy) of m(a) = a aᵀ / |a| for (..., 2) vectors: (..., 3)."""
+    x, y = a[..., 0], a[..., 1]
+    norm = np.hypot(x, y)
+    inv = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0.0)
+    return np.stack([x * x * inv, x * y * inv, y * y * inv], axis=-1)
+
+
+def _symmetric(c: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) symmetric tensors from their (..., 3) entries (xx, xy, yy)."""
+    return np.stack([c[..., [0, 1]], c[..., [1, 2]]], axis=-2)
+
+
 def outer_over_norm(a: np.ndarray) -> np.ndarray:
     """m(a) = a aᵀ / |a| for (..., 2) vectors, 0 where a = 0 (paper eq. 5). Returns (..., 2, 2)."""
-    norm = np.linalg.norm(a, axis=-1)
-    safe = np.where(norm > 0.0, norm, 1.0)
-    return np.where((norm > 0.0)[..., None, None], np.einsum("...i,...j->...ij", a, a) / safe[..., None, None], 0.0)
+    return _symmetric(_outer_components(a))
 
 
 def symmetric_eigen(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,17 +68,18 @@ def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarra
     fᵢ = −(s/2) Σⱼ pⱼ Σₖ Σₗ βⱼₗ βᵢₖ σₖₗ, with β from the reference positions of the step's solve,
     p the deformed positions and s the element volume (m³).
 
-    ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (m, 2, 2) Pa; volume: (m,) m³;
+    ref_points, cur_points: (n, 2) m; tris: (m, 3); sigma: (..., m, 2, 2) Pa; volume: (m,) m³;
     grad: the shape gradients of the reference triangles, (m, 3, 2), if the caller has them.
-    Returns (m, 3, 2).
+    Returns (..., m, 3, 2).
     """
     from .fem import shape_gradients
 
     # β's spatial columns, (m, 3, 2): βᵢₖ = ∂Nᵢ/∂xₖ
     beta = shape_gradients(ref_points, tris)[0] if grad is None else grad
     # Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (m, 2, 2); then fᵢ = −(s/2) Σₖ βᵢₖ (Fg σᵀ)_{·k}.
+    # sigma may carry leading batch axes (e.g. σ⁺ and σ⁻ stacked): they broadcast over the element axis.
     Fg = np.transpose(cur_points[tris], (0, 2, 1)) @ beta
-    return -0.5 * volume[:, None, None] * (beta @ np.transpose(Fg @ np.transpose(sigma, (0, 2, 1)), (0, 2, 1)))
+    return -0.5 * volume[:, None, None] * (beta @ (sigma @ np.transpose(Fg, (0, 2, 1))))
 
 
 def _scatter(tris: np.ndarray, values: np.ndarray, n_nodes: int) -> np.ndarray:
@@ -82,11 +94,12 @@ def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray,
                       ) -> np.ndarray:
     """(n, 2, 2) separation tensor per node (paper eq. 8), in N:
     ζ = ½ (−m(F⁺) + Σₑ m(f⁺ₑ) + m(F⁻) − Σₑ m(f⁻ₑ)), F± = Σₑ f±ₑ over the elements at the node."""
-    F_plus = _scatter(tris, f_plus, n_nodes)
-    F_minus = _scatter(tris, f_minus, n_nodes)
-    sum_m_plus = _scatter(tris, outer_over_norm(f_plus), n_nodes)
-    sum_m_minus = _scatter(tris, outer_over_norm(f_minus), n_nodes)
-    return 0.5 * (-outer_over_norm(F_plus) + sum_m_plus + outer_over_norm(F_minus) - sum_m_minus)
+    # One scatter of everything per corner: f⁺ (2), f⁻ (2), m(f⁺) (3), m(f⁻) (3) entries.
+    per_corner = np.concatenate([f_plus, f_minus, _outer_components(f_plus), _outer_components(f_minus)], axis=-1)
+    sums = _scatter(tris, per_corner, n_nodes)  # (n, 10)
+    F_plus, F_minus, sum_m_plus, sum_m_minus = sums[:, 0:2], sums[:, 2:4], sums[:, 4:7], sums[:, 7:10]
+    zeta = 0.5 * (-_outer_components(F_plus) + sum_m_plus + _outer_components(F_minus) - sum_m_minus)
+    return _symmetric(zeta)
 
 
 def principal_max(tensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -115,7 +115,7 @@ SIMULATION_KEYS = (
         lambda v: 1 <= v <= 10000, "1 ≤ max_breaks_per_step ≤ 10000"),
     Key("solver", "str", "auto", "", "linear solver for F = K u: \"splu\" (SuperLU, direct), \"cholmod\" "
         "(CHOLMOD via scikit-sparse, direct), \"pcg\" (conjugate gradients warm-started from the previous step, "
-        "preconditioned by the last factorization); \"auto\": cholmod above 20000 free dofs when installed, else splu",
+        "preconditioned by the last factorization); \"auto\": cholmod when scikit-sparse is installed, else splu",
         choices=("auto", "splu", "cholmod", "pcg")),
 )
 

@@ -37,7 +37,7 @@ from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, sign
 from .plyio import ply_bytes
 from .remesh import break_node, extend_by_parents, extend_labels
 from .scene import Scene
-from .solver import SolverCache, solve_free, wants_lower
+from .solver import SolverCache, elimination_index, solve_free, wants_lower
 from .tolerances import TOL
 
 
@@ -253,9 +253,11 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     np.add.at(f, 2 * state.force_nodes[active] + 1, forces[active, 1])
     prescribed = np.repeat(state.anchored | held, 2)
     values = None if state.grip is None else _prescribed_values(state, scene, k, held)
-    lower = wants_lower(scene.simulation.solver, int((~prescribed).sum()))
-    Kff, rhs = free_system(2 * n, Ke, dofs, ~prescribed, f, values, lower)
-    u, cache = solve_free(scene.simulation.solver, Kff, rhs, ~prescribed, state.solver_cache, values, lower)
+    free = ~prescribed
+    lower = wants_lower(scene.simulation.solver, int(free.sum()))
+    index = elimination_index(scene.simulation.solver, free, state.solver_cache)
+    Kff, rhs = free_system(2 * n, Ke, dofs, free, f, values, lower, index)
+    u, cache = solve_free(scene.simulation.solver, Kff, rhs, free, state.solver_cache, values, lower, index)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
 
@@ -264,8 +266,8 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     plus, minus = split_stress(sigma)
     grad, area = geometry
     volume = area * mat.thickness
-    zeta = separation_tensor(mesh.tris, nodal_forces(ref, cur, mesh.tris, plus, volume, grad),
-                             nodal_forces(ref, cur, mesh.tris, minus, volume, grad), n)
+    f_plus, f_minus = nodal_forces(ref, cur, mesh.tris, np.stack([plus, minus]), volume, grad)
+    zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
     zeta_max, _ = principal_max(zeta)
     sigma_max = nodal_average(mesh.tris, symmetric_eigen(sigma)[1], area, n)
     moved = mesh.with_(pos=cur)
@@ -288,13 +290,16 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         fixed = extend_by_parents(fixed, result)
         if grip is not None:
             grip = extend_labels(grip, result)
+        # A piece can only come loose where a cut reached the boundary or a crack (its far end was
+        # split); otherwise the pieces, and so the held nodes, stay (new vertices join their parents').
+        held = None if held is None or any(c.end_split for c in result.cuts) else extend_by_parents(held, result)
         moved = result.mesh
         cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
         done.append(brk)
         ids.append(crack_id)
     t3 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
-                      held=held if not done else None, held_pieces=n_held, solver_cache=cache, grip=grip,
+                      held=held, held_pieces=n_held, solver_cache=cache, grip=grip,
                       force_load=state.force_load)
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=done[0] if done else None,
                         crack_id=ids[0] if ids else None, breaks=tuple(done), crack_ids=tuple(ids),

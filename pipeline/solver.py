@@ -11,7 +11,8 @@
   `PCG_REFACTOR_ITERATIONS` iterations the matrix is factorized afresh, which becomes the next
   preconditioner. Measured here it needs 13–35 iterations after each break (every break changes K
   near the crack), which made it slower than refactorizing: kept as an option, not the default.
-- "auto": "cholmod" above `AUTO_DIRECT_DOFS` free dofs when available, else "splu".
+- "auto": "cholmod" when scikit-sparse is installed, else "splu" (measured: CHOLMOD factorizes the
+  1058-node sheet in 1.8 ms against SuperLU's 2.9 ms, the 100k-node sheet in 0.65 s against 2.3 s).
 
 All paths solve to the reference's accuracy: tests compare them with "splu" to 1e-8 relative.
 """
@@ -23,7 +24,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg, splu
 
-AUTO_DIRECT_DOFS = 20000
 PCG_RTOL = 1e-12
 PCG_REFACTOR_ITERATIONS = 40
 
@@ -38,6 +38,10 @@ class Factor:
     kind: str
     symbolic: object = None
     pattern: tuple | None = None
+    # CHOLMOD: the elimination order as global dof ids (reduced position p is dof order[p]) and how
+    # many dofs were appended to it since it was last computed afresh.
+    order: np.ndarray | None = None
+    appended: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,10 +69,10 @@ def _same_pattern(a: tuple | None, b: tuple) -> bool:
 
 
 def resolve_method(method: str, n_free: int) -> str:
-    """The solver `method` stands for: "auto" is "cholmod" above AUTO_DIRECT_DOFS free dofs when
-    scikit-sparse is installed, else "splu"; "cholmod" without scikit-sparse is "splu"."""
+    """The solver `method` stands for: "auto" is "cholmod" when scikit-sparse is installed, else
+    "splu"; "cholmod" without scikit-sparse is "splu"."""
     if method == "auto":
-        method = "cholmod" if n_free > AUTO_DIRECT_DOFS else "splu"
+        method = "cholmod"
     if method == "cholmod" and not cholmod_available():
         return "splu"
     return method
@@ -79,28 +83,64 @@ def _full(lower: sp.spmatrix) -> sp.csc_matrix:
     return sp.csc_matrix(lower + sp.tril(lower, -1).T)
 
 
+# Re-order from scratch once the dofs appended to a reused elimination order exceed this fraction.
+REORDER_FRACTION = 0.02
+
+
+def elimination_index(method: str, free: np.ndarray, cache: SolverCache | None) -> np.ndarray | None:
+    """(N,) int32 position of every free dof in the system to assemble (−1: prescribed), or None
+    for the plain numbering. For CHOLMOD the last factorization's fill-reducing order is reused:
+    dofs that stayed free keep their order, new free dofs (a break appends vertices) go last, so
+    the matrix arrives already permuted and needs only a cheap "natural" analysis. A fresh order
+    (nested dissection) is computed when there is none, or after REORDER_FRACTION new dofs."""
+    factor = cache.factor if cache is not None else None
+    if (resolve_method(method, int(free.sum())) != "cholmod" or factor is None or factor.order is None
+            or factor.appended > REORDER_FRACTION * len(factor.order)):
+        return None
+    N = len(free)
+    order = factor.order[factor.order < N]
+    order = order[free[order]]
+    known = np.zeros(N, dtype=bool)
+    known[order] = True
+    order = np.concatenate([order, np.flatnonzero(free & ~known)])
+    index = np.full(N, -1, dtype=np.int32)
+    index[order] = np.arange(len(order), dtype=np.int32)
+    return index
+
+
 def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | None = None,
-              lower: bool = False) -> Factor:
+              lower: bool = False, index: np.ndarray | None = None) -> Factor:
     """Factorize the free block: "cholmod" when available (reusing `previous`'s symbolic analysis
     when the pattern is the same), else SuperLU. lower: Kff holds only its lower triangle (all
-    that CHOLMOD reads)."""
+    that CHOLMOD reads); index: the numbering Kff was assembled in (`elimination_index`), None for
+    the plain one."""
     if lower and not (kind == "cholmod" and cholmod_available()):
         Kff, lower = _full(Kff), False
     if kind == "cholmod" and cholmod_available():
-        from sksparse.cholmod import analyze
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
 
         Kc = sp.csc_matrix(Kff)
         Kc.sort_indices()
         pattern = (Kc.indptr, Kc.indices)
-        from sksparse.cholmod import CholmodNotPositiveDefiniteError
-
+        dof_of = np.empty(Kc.shape[0], dtype=np.int64)  # the global dof of each reduced position
+        if index is None:
+            dof_of[:] = np.flatnonzero(free)
+        else:
+            dof_of[index[free]] = np.flatnonzero(free)
+        appended = 0
         if previous is not None and previous.kind == "cholmod" and _same_pattern(previous.pattern, pattern):
             symbolic = previous.symbolic
+            appended = previous.appended
+        elif index is not None:
+            symbolic = analyze(Kc, ordering_method="natural")  # already in fill-reducing order
+            appended = (previous.appended if previous is not None else 0) + max(
+                0, Kc.shape[0] - (len(previous.order) if previous is not None and previous.order is not None else 0))
         else:
-            symbolic = analyze(Kc, ordering_method="amd")
+            symbolic = analyze(Kc, ordering_method="nesdis")
         try:
             f = symbolic.cholesky(Kc)
-            return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern)
+            return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern,
+                          order=dof_of[f.P()], appended=appended)
         except CholmodNotPositiveDefiniteError:
             # K lost definiteness (elements inverted after long plastic deformation): pivoted LU.
             lu = splu(_full(Kc) if lower else Kc, permc_spec="MMD_AT_PLUS_A")
@@ -159,11 +199,20 @@ def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
 
 
 def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
-               cache: SolverCache | None = None, values: np.ndarray | None = None, lower: bool = False
-               ) -> tuple[np.ndarray, SolverCache]:
+               cache: SolverCache | None = None, values: np.ndarray | None = None, lower: bool = False,
+               index: np.ndarray | None = None) -> tuple[np.ndarray, SolverCache]:
     """Solve the free block Kff x = rhs (k = free.sum() unknowns) by `method` and return the full
     u (N,): x on the free dofs, `values` (or 0) on the others; and the new cache. lower: Kff holds
-    only its lower triangle (enough for "cholmod"; see `wants_lower`)."""
+    only its lower triangle (enough for "cholmod"; see `wants_lower`); index: the numbering of Kff
+    and rhs from `elimination_index` (None: free dofs in increasing order)."""
+    if index is not None:
+        if resolve_method(method, int(free.sum())) != "cholmod":
+            raise ValueError("an elimination index is only for the cholmod solver")
+        u = np.zeros(len(free)) if values is None else np.where(free, 0.0, values)
+        previous = cache.factor if cache is not None else None
+        factor = factorize(Kff, free, "cholmod", previous, lower, index)
+        u[free] = factor.solve(rhs)[index[free]]
+        return u, SolverCache(u=u, factor=factor if factor.kind == "cholmod" else None, method=factor.kind)
     N = len(free)
     u = np.zeros(N) if values is None else np.where(free, 0.0, values)
     if not free.any():

@@ -126,3 +126,14 @@ def test_select_break_takes_the_largest_eigenvalue_above_tau():
     assert brk.node == 3 and brk.eigenvalue == pytest.approx(3.0)
     np.testing.assert_allclose(np.abs(brk.direction), [1.0, 0.0], atol=1e-12)  # ⊥ eigenvector (0, 1)
     assert select_break(zeta, 3.0) is None
+
+
+def test_stacked_stresses_give_the_forces_of_each():
+    rng = np.random.default_rng(5)
+    ref, tris = _random_triangles(rng, 20)
+    cur = ref + rng.normal(scale=0.01, size=ref.shape)
+    s1, s2 = _random_symmetric(rng, 20), _random_symmetric(rng, 20)
+    vol = np.abs(signed_areas(ref, tris)) * T
+    both = nodal_forces(ref, cur, tris, np.stack([s1, s2]), vol)
+    np.testing.assert_allclose(both[0], nodal_forces(ref, cur, tris, s1, vol), rtol=1e-12)
+    np.testing.assert_allclose(both[1], nodal_forces(ref, cur, tris, s2, vol), rtol=1e-12)

@@ -119,6 +119,9 @@ def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
         assert np.isfinite(report.zeta_max).all() and np.isfinite(report.sigma_max).all()
         for c in state.cracks:
             sides(c, state.mesh)  # every crack edge is still in the mesh, on both sides
+        if state.held is not None:  # carried over from the last step: must equal a fresh computation
+            fresh, count = sim.held_nodes(state.mesh, state.anchored)
+            assert np.array_equal(state.held, fresh) and state.held_pieces == count
     assert breaks > 0
 
 
@@ -131,6 +134,8 @@ def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
         state, report = sim.step(state, scene, k)
         assert np.isfinite(state.mesh.pos).all()
         held_seen |= report.held_pieces > 0
+        fresh, count = sim.held_nodes(state.mesh, state.anchored)
+        assert np.array_equal(state.with_held().held, fresh) and state.with_held().held_pieces == count
     n_pieces, _ = components(state.mesh.n_nodes, state.mesh.tris)
     assert n_pieces >= 2 and held_seen
     sim.run(scene, tmp_path, log=lines.append)

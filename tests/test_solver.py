@@ -128,3 +128,22 @@ def test_lower_triangle_system_gives_the_same_solution(meshes, method):
     ref = solver.solve_free("splu", full, rhs, free)[0]
     u = solver.solve_free(method, low, rhs_low, free, lower=True)[0]
     assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
+
+
+def test_reused_elimination_order_across_a_remesh_matches_the_reference(meshes):
+    if not solver.cholmod_available():
+        pytest.skip("scikit-sparse is not installed (make setup installs it)")
+    from pipeline.fem import cst_stiffness, free_system
+
+    cache = None
+    for step, mesh in enumerate(meshes):
+        Ke, dofs = cst_stiffness(mesh.pos, mesh.tris, E, NU, T)
+        K, f, prescribed = _problem(mesh)
+        free = ~prescribed
+        index = solver.elimination_index("cholmod", free, cache)
+        assert (index is None) == (step == 0)  # the second solve reuses the first one's order
+        Kff, rhs = free_system(len(free), Ke, dofs, free, f, lower=True, index=index)
+        u, cache = solver.solve_free("cholmod", Kff, rhs, free, cache, lower=True, index=index)
+        ref = solver.solve("splu", K, f, prescribed)[0]
+        assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
+        assert sorted(cache.factor.order.tolist()) == np.flatnonzero(free).tolist()
