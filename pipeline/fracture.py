@@ -44,10 +44,11 @@ def symmetric_eigen(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lam1, lam2, p2
 
 
-def split_stress(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def split_stress(sigma: np.ndarray, eigen: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Tensile and compressive parts of (m, 2, 2) stresses (paper eq. 3–4):
-    σ⁺ = Σ max(0, vᵢ) nᵢnᵢᵀ, σ⁻ = Σ min(0, vᵢ) nᵢnᵢᵀ over the eigenpairs (vᵢ, nᵢ) of σ."""
-    lam1, lam2, p2 = symmetric_eigen(sigma)
+    σ⁺ = Σ max(0, vᵢ) nᵢnᵢᵀ, σ⁻ = Σ min(0, vᵢ) nᵢnᵢᵀ over the eigenpairs (vᵢ, nᵢ) of σ.
+    eigen: `symmetric_eigen(sigma)` when the caller has it already."""
+    lam1, lam2, p2 = symmetric_eigen(sigma) if eigen is None else eigen
     p1 = np.eye(2) - p2
     plus = np.maximum(lam1, 0.0)[:, None, None] * p1 + np.maximum(lam2, 0.0)[:, None, None] * p2
     minus = np.minimum(lam1, 0.0)[:, None, None] * p1 + np.minimum(lam2, 0.0)[:, None, None] * p2
@@ -121,10 +122,12 @@ class Break:
     direction: np.ndarray
 
 
-def select_break(zeta: np.ndarray, toughness: float, eligible: np.ndarray | None = None) -> Break | None:
+def select_break(zeta: np.ndarray, toughness: float, eligible: np.ndarray | None = None,
+                 principal: tuple[np.ndarray, np.ndarray] | None = None) -> Break | None:
     """The node whose largest separation eigenvalue exceeds τ and is the largest of all such nodes
-    (paper §3.2.4), or None. Ties go to the lowest index. zeta: (n, 2, 2); eligible: (n,) bool."""
-    lam, vec = principal_max(zeta)
+    (paper §3.2.4), or None. Ties go to the lowest index. zeta: (n, 2, 2); eligible: (n,) bool;
+    principal: `principal_max(zeta)` when the caller has it already."""
+    lam, vec = principal_max(zeta) if principal is None else principal
     if eligible is not None:
         lam = np.where(eligible, lam, -np.inf)
     node = int(np.argmax(lam))

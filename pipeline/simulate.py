@@ -263,16 +263,18 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
 
     ref, cur = mesh.pos, mesh.pos + u
     sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor, geometry)
-    plus, minus = split_stress(sigma)
+    sigma_eigen = symmetric_eigen(sigma)
+    plus, minus = split_stress(sigma, sigma_eigen)
     grad, area = geometry
     volume = area * mat.thickness
     f_plus, f_minus = nodal_forces(ref, cur, mesh.tris, np.stack([plus, minus]), volume, grad)
     zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
-    zeta_max, _ = principal_max(zeta)
-    sigma_max = nodal_average(mesh.tris, symmetric_eigen(sigma)[1], area, n)
+    zeta_principal = principal_max(zeta)
+    zeta_max = zeta_principal[0]
+    sigma_max = nodal_average(mesh.tris, sigma_eigen[1], area, n)
     moved = mesh.with_(pos=cur)
     if is_paper_fracture(scene):
-        brk = select_break(zeta, mat.toughness)
+        brk = select_break(zeta, mat.toughness, principal=zeta_principal)
         candidates = () if brk is None else (brk,)
     else:
         tau_along, tau_across, h = node_toughness(scene, mesh, factor)
