@@ -117,7 +117,8 @@ def load_nodes(mesh: Mesh, at: tuple[float, float], radius: float) -> tuple[np.n
 def _snap_log(key: str, mesh: Mesh, nodes: np.ndarray, dist: float, radius: float) -> str:
     if radius == 0.0:
         i = int(nodes[0])
-        return f"{key}.at snapped to node {i} at {tuple(np.round(mesh.rest[i], 6))} m ({dist * 1e3:.3g} mm away)"
+        x, y = mesh.rest[i]
+        return f"{key}.at snapped to node {i} at ({x:.6g}, {y:.6g}) m ({dist * 1e3:.3g} mm away)"
     return f"{key}.at acts on {len(nodes)} node(s) within {radius * 1e3:.3g} mm"
 
 

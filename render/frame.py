@@ -95,6 +95,8 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     missing or bad inputs."""
     import mitsuba as mi
 
+    if not 0 <= step <= scene.simulation.steps:
+        raise scene.error("[simulation].steps", f"step {step} is not one of the scene's steps 0..{scene.simulation.steps}")
     t0 = time.perf_counter()
     variant = choose_variant(variant, env={}, log=log) if variant else choose_variant(scene.render.variant, log=log)
     t1 = time.perf_counter()

@@ -1,6 +1,8 @@
 """Variant choice and the preview command."""
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
 from render.errors import RenderError
@@ -30,6 +32,7 @@ def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
 
     for step in (0, 1):
         scene = scene_with("ref_flat", spp=2, background=(0.1 * (step + 1),) * 3)  # frames differ
+        scene = dataclasses.replace(scene, simulation=dataclasses.replace(scene.simulation, steps=1))
         write_flat_fixture(tmp_path, scene, step)
         render_frame(scene, tmp_path, step, log=lambda s: None, variant=variant)
     write_previews(tmp_path, log=lambda s: None)
@@ -37,3 +40,13 @@ def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
     assert {p.name for p in folder.iterdir()} == {"frame_0000.png", "frame_0001.png", "contact_sheet.png", "animation.gif"}
     gif = Image.open(folder / "animation.gif")
     assert gif.n_frames == 2 and Image.open(folder / "frame_0000.png").size == (64, 48)
+
+
+def test_frame_outside_the_scenes_steps_is_one_line(tmp_path):
+    from tests.conftest import ROOT, run_cli
+
+    proc = run_cli("render", "frame", str(ROOT / "scenes" / "default.toml"), "--step", "99", "--out", str(tmp_path))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "[simulation].steps" in lines[0] and "0..40" in lines[0]
+    assert not (tmp_path / "frames").exists()

@@ -57,7 +57,7 @@ def test_preview_switch_renders_quarter_size_at_few_samples(variant, tmp_path):
 
 
 def test_missing_manifest_is_one_line_error(tmp_path):
-    result = _cli("frame", str(SCENES / "ref_flat.toml"), "--step", "3", "--out", str(tmp_path))
+    result = _cli("frame", str(SCENES / "ref_flat.toml"), "--step", "0", "--out", str(tmp_path))
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "manifest.json: missing" in result.stderr
     assert "Traceback" not in result.stderr
