@@ -30,6 +30,8 @@ def write_exr(path: str | Path, channels: dict[str, np.ndarray], header: dict[st
 
 def read_exr(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     """Read an EXR: (channel name → (h, w) array, header dict)."""
+    if not Path(path).is_file():  # checked here: the OpenEXR library would print its own message too
+        raise ExrError(f"{path}: no such EXR file")
     try:
         with OpenEXR.File(str(path), separate_channels=True) as f:
             header = dict(f.header())
