@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pipeline.cli import run_command
+from pipeline.cli import default_out, run_command
 from pipeline.scene import SceneError, load_scene
 
 from . import jobs, local, openjd, slurm
@@ -26,7 +26,7 @@ def _log(line: str) -> None:
 def _paths(args: argparse.Namespace) -> tuple[Any, Path, Path]:
     """The scene, its absolute path and the absolute build folder (farm machines share paths)."""
     scene = load_scene(args.scene)
-    out = Path(args.out) if args.out else Path("build") / scene.name
+    out = Path(args.out) if args.out else default_out(scene.name)
     return scene, Path(args.scene).resolve(), out.resolve()
 
 

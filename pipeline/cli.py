@@ -11,6 +11,7 @@ from .scene import SceneError, key_table_markdown, load_scene
 
 
 def default_out(scene_name: str) -> Path:
+    """The default build folder of a scene, `build/<scene name>` (relative to the working directory)."""
     return Path("build") / scene_name
 
 

@@ -7,14 +7,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.cli import run_command
+from pipeline.cli import default_out, run_command
 from pipeline.scene import SceneError, load_scene
 
 from .errors import RenderError
-
-
-def default_out(scene_name: str) -> Path:
-    return Path("build") / scene_name
 
 
 def _log(line: str) -> None:
