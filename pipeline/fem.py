@@ -184,9 +184,9 @@ def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float
     σ = D ε (small strain), D of the plane-stress law (orthotropic if `law`), times (m,) `scale`;
     geometry: `shape_gradients(points, tris)` when the caller has it already."""
     grad, _ = shape_gradients(points, tris) if geometry is None else geometry
-    B = strain_displacement(grad)
-    ue = u[tris].reshape(len(tris), 6)
-    s = (B @ ue[:, :, None])[:, :, 0] @ elasticity_matrix(E, nu, law).T
+    du = np.transpose(u[tris], (0, 2, 1)) @ grad  # displacement gradient ∂uₐ/∂x_b, (m, 2, 2)
+    strain = np.stack([du[:, 0, 0], du[:, 1, 1], du[:, 0, 1] + du[:, 1, 0]], axis=-1)  # (εxx, εyy, γxy) = B uₑ
+    s = strain @ elasticity_matrix(E, nu, law).T
     if scale is not None:
         s = s * scale[:, None]
     return np.stack([np.stack([s[:, 0], s[:, 2]], -1), np.stack([s[:, 2], s[:, 1]], -1)], axis=1)

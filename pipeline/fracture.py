@@ -95,11 +95,15 @@ def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray,
                       ) -> np.ndarray:
     """(n, 2, 2) separation tensor per node (paper eq. 8), in N:
     ζ = ½ (−m(F⁺) + Σₑ m(f⁺ₑ) + m(F⁻) − Σₑ m(f⁻ₑ)), F± = Σₑ f±ₑ over the elements at the node."""
-    # One scatter of everything per corner: f⁺ (2), f⁻ (2), m(f⁺) (3), m(f⁻) (3) entries.
-    per_corner = np.concatenate([f_plus, f_minus, _outer_components(f_plus), _outer_components(f_minus)], axis=-1)
-    sums = _scatter(tris, per_corner, n_nodes)  # (n, 10)
-    F_plus, F_minus, sum_m_plus, sum_m_minus = sums[:, 0:2], sums[:, 2:4], sums[:, 4:7], sums[:, 7:10]
-    zeta = 0.5 * (-_outer_components(F_plus) + sum_m_plus + _outer_components(F_minus) - sum_m_minus)
+    # One scatter of everything per corner: f⁺ (2), f⁻ (2) and m(f⁺) − m(f⁻) (3 distinct entries);
+    # the sums of m(f±) enter ζ only through their difference.
+    k = tris.size
+    per_corner = np.empty((k, 7))
+    per_corner[:, 0:2] = f_plus.reshape(k, 2)
+    per_corner[:, 2:4] = f_minus.reshape(k, 2)
+    per_corner[:, 4:7] = _outer_components(f_plus.reshape(k, 2)) - _outer_components(f_minus.reshape(k, 2))
+    sums = _scatter(tris, per_corner.reshape(len(tris), 3, 7), n_nodes)  # (n, 7)
+    zeta = 0.5 * (-_outer_components(sums[:, 0:2]) + _outer_components(sums[:, 2:4]) + sums[:, 4:7])
     return _symmetric(zeta)
 
 
