@@ -6,8 +6,8 @@ segment p_i + λ·J_i / (w/2), λ ∈ [−w/2, w/2], where λ is the offset alon
 (positive into side 0's paper) and J_i the joint's miter vector. At an interior joint J_i lies on
 the bisector of the two edges' normals with the length that puts both offset lines at distance w/2
 (their intersection, the miter), bounded twice so that no quad spikes or folds:
-- |J_i| ≤ MITER_LIMIT · w/2 (a sharp corner narrows the strip instead of growing a spike);
-- its component along each adjacent edge ≤ MITER_EDGE_FRACTION × the shorter adjacent edge, so the
+- |J_i| ≤ TOL.miter_limit · w/2 (a sharp corner narrows the strip instead of growing a spike);
+- its component along each adjacent edge ≤ TOL.miter_edge_fraction × the shorter adjacent edge, so the
   two ends of one quad never cross and every quad is a simple quadrilateral.
 End joints are square caps (J ⟂ the end edge). Quad q spans joints q and q+1; consecutive quads
 share their joint segment exactly (the same two vertices). The band of a crack, the union of its
@@ -23,11 +23,6 @@ import numpy as np
 
 from .tolerances import TOL
 
-# Longest miter vector, in half widths (SVG's stroke-miterlimit idea; 2 ⇒ turns up to 120° are exact).
-MITER_LIMIT = 2.0
-# Largest shift of a joint's end along an adjacent edge, as a fraction of the shorter adjacent edge
-# (< 0.5 keeps the two ends of every quad apart).
-MITER_EDGE_FRACTION = 0.45
 
 
 def _left_normals(d: np.ndarray) -> np.ndarray:
@@ -57,9 +52,9 @@ def joint_offsets(points: np.ndarray, half_width: float) -> np.ndarray:
         m = np.where(straight_back[:, None], d[:-1], m / np.where(straight_back, 1.0, m_len)[:, None])
         cos_half = np.einsum("ij,ij->i", m, nb)          # m·n = cos(φ/2), φ the turn angle
         sin_half = np.abs(np.einsum("ij,ij->i", m, d[1:]))  # |m·d| = sin(φ/2)
-        scale = 1.0 / np.maximum(cos_half, 1.0 / MITER_LIMIT)
+        scale = 1.0 / np.maximum(cos_half, 1.0 / TOL.miter_limit)
         shortest = np.minimum(length[:-1], length[1:])
-        along_cap = MITER_EDGE_FRACTION * shortest / (half_width * np.maximum(sin_half, TOL.same_point))
+        along_cap = TOL.miter_edge_fraction * shortest / (half_width * np.maximum(sin_half, TOL.same_point))
         J[1:-1] = (half_width * np.minimum(scale, along_cap))[:, None] * m
     return J
 

@@ -50,6 +50,7 @@ from .noise import NoiseTable, noise_table, octaves_kept, turbulence, turbulence
 from .plyio import PlyError, read_ply, write_ply
 from .scene import Scene, SceneError
 from .texture_sheet import TrimmedSheet, band_geometry, trim_sheet
+from .tolerances import TOL
 
 # --- appearance constants (fractions of the fringe width w unless said otherwise) ---------------
 OUTLINE_AMPLITUDE = 0.25   # |o(s)| < this · w
@@ -61,9 +62,6 @@ EDGE_SOFT_TEXELS = 2.5     # width of the α ramp at the outline, texels (at mos
 TURBULENCE_MEAN = 0.35     # mean and spread of 5-octave turbulence, measured; centre the outline
 TURBULENCE_SPREAD = 0.28
 OUTLINE_ROW = 0.3183       # lattice row the 1D outline profile is read along (off the lattice lines)
-# Side vertices must sit on their crack's rest points within this fraction of the sheet diagonal
-# (the step PLY stores rest positions as float32 u, v).
-REST_MATCH = 1e-6
 
 
 # --- inputs -------------------------------------------------------------------------------------
@@ -155,7 +153,7 @@ def parse_crack_record(record: Any, where: str, scene: Scene, step: int, mesh: S
         raise bad(f"n_vertices = {record['n_vertices']!r}, but the step mesh has {n} vertices")
     if not isinstance(record["cracks"], list):
         raise bad("cracks must be a list")
-    tol = REST_MATCH * float(np.hypot(*size))
+    tol = TOL.rest_match * float(np.hypot(*size))
     lines: list[CrackLine] = []
     for c in record["cracks"]:
         try:

@@ -17,6 +17,14 @@ class Tolerances:
     fan_margin: float = 0.15
     # An eigenvalue above tau by at least this relative amount is needed for a break (guards ties at tau).
     break_margin: float = 0.0
+    # Crack side vertices must sit on their crack's rest points within this fraction of the sheet
+    # diagonal when the texture stage reads a step (the step PLY stores rest positions as float32).
+    rest_match: float = 1e-6
+    # Ribbon miters: the longest miter vector in half widths (SVG's stroke-miterlimit idea; 2 makes
+    # turns up to 120° exact), and the largest shift of a joint along an adjacent edge as a fraction
+    # of the shorter adjacent edge (< 0.5 keeps the two ends of every quad apart).
+    miter_limit: float = 2.0
+    miter_edge_fraction: float = 0.45
     # Two nodes may break in one step only when farther apart (rest space) than this many local
     # element sizes: their stars then share no triangle and each is remeshed on its own.
     break_separation: float = 3.0

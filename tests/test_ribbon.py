@@ -4,6 +4,7 @@ import pytest
 import shapely
 
 from pipeline import ribbon as rb
+from pipeline.tolerances import TOL
 
 W = 2e-3  # fringe width (m)
 
@@ -89,8 +90,8 @@ def test_sharp_and_gentle_bends_give_valid_bounded_quads(bend_deg, lengths):
         assert a2.reshape(-1, 2).sum(axis=1) / 2 == pytest.approx(shapely.area(quads), rel=1e-9)
         # Bounded: no vertex further than the miter limit from its joint, and none past the next joint.
         reach = np.linalg.norm(upper - p, axis=1)
-        assert np.all(np.isfinite(reach)) and np.all(reach <= rb.MITER_LIMIT * W / 2 * (1 + 1e-12))
-        assert np.all(np.linalg.norm(lower - p, axis=1) <= rb.MITER_LIMIT * W / 2 * (1 + 1e-12))
+        assert np.all(np.isfinite(reach)) and np.all(reach <= TOL.miter_limit * W / 2 * (1 + 1e-12))
+        assert np.all(np.linalg.norm(lower - p, axis=1) <= TOL.miter_limit * W / 2 * (1 + 1e-12))
 
 
 def test_affine_maps_reproduce_the_vertices():
