@@ -141,11 +141,20 @@ def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray,
         index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int32)
     d = dofs.shape[1]
     local = index[dofs]  # (k, d) reduced index of each element dof, −1 where prescribed
-    rows = np.repeat(local, d, axis=1).ravel()
-    cols = np.tile(local, (1, d)).ravel()
-    keep = (cols >= 0) & (rows >= cols) if lower else (rows >= 0) & (cols >= 0)
     k = int(free.sum())
-    Kff = sp.csc_matrix((Ke.ravel()[keep], (rows[keep], cols[keep])), shape=(k, k))
+    if lower:
+        # Each unordered pair of an element's dofs once (Kₑ is symmetric), at (larger, smaller) index.
+        a, b = np.triu_indices(d)
+        ia, ib = local[:, a], local[:, b]
+        rows, cols = np.maximum(ia, ib), np.minimum(ia, ib)
+        keep = cols >= 0
+        data = Ke[:, a, b][keep]
+    else:
+        rows = np.repeat(local, d, axis=1)
+        cols = np.tile(local, (1, d))
+        keep = (rows >= 0) & (cols >= 0)
+        data = Ke.reshape(len(Ke), d * d)[keep]
+    Kff = sp.csc_matrix((data, (rows[keep], cols[keep])), shape=(k, k))
     g = f.copy()
     if values is not None and np.any(values[~free] != 0.0):
         ue = np.where(free[dofs], 0.0, values[dofs])  # each element's prescribed displacements
