@@ -78,12 +78,6 @@ def grow(cracks: tuple[Crack, ...], mesh: Mesh, cuts: tuple[Cut, ...], step: int
     return cracks + (Crack(id=new_id, birth_step=step, groups=groups, s=s),), new_id
 
 
-def tip_groups(cracks: tuple[Crack, ...], mesh: Mesh) -> set[int]:
-    """Origin groups of all crack ends that are still tips (one vertex for both sides)."""
-    counts = np.bincount(mesh.origin, minlength=mesh.origin.max() + 1)
-    return {g for c in cracks for g in (c.groups[0], c.groups[-1]) if counts[g] == 1}
-
-
 def sides(crack: Crack, mesh: Mesh) -> CrackSides:
     """Left and right vertex copies along the crack, from the mesh's directed half-edges."""
     he, _ = half_edges(mesh.tris)

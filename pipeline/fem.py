@@ -1,4 +1,5 @@
-"""Linear static FEM of the sheet: element stiffness, sparse assembly, the solve of F = K u, stress.
+"""Linear static FEM of the sheet: element stiffness, sparse assembly, stress (the solve of
+F = K u is pipeline.solver).
 
 Two models (paper §3.1): "cst", constant-strain triangles in plane stress, and "truss", the paper's
 model where every triangle edge is a bar of stiffness k = E A / l. Both report element stress from
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from .material import Orthotropic
 from .mesh import signed_areas
@@ -163,27 +163,6 @@ def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray,
     rhs = np.empty(k)
     rhs[index[free]] = g[free]
     return Kff, rhs
-
-
-def solve_static(K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
-                 values: np.ndarray | None = None) -> np.ndarray:
-    """Solve K u = f for u with Dirichlet dofs.
-
-    K: (N, N) sparse stiffness; f: (N,) loads (N); prescribed: (N,) bool, dofs with known
-    displacement; values: (N,) prescribed displacements (m), zero if None. Returns (N,) u (m).
-    Uses SuperLU with the MMD(Aᵀ+A) ordering in symmetric mode (measured fastest of SuperLU's
-    options on sheet meshes: 2.9 ms against 5.8 ms for the default COLAMD at 1058 nodes).
-    """
-    u = np.zeros(K.shape[0]) if values is None else np.where(prescribed, values, 0.0)
-    free = ~prescribed
-    if not free.any():
-        return u
-    Kff = K[free][:, free].tocsc()
-    rhs = f[free] - K[free][:, prescribed] @ u[prescribed]
-    # K is symmetric positive definite: symmetric mode without pivoting keeps the fill-reducing order.
-    lu = splu(Kff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-    u[free] = lu.solve(rhs)
-    return u
 
 
 def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float,

@@ -1,10 +1,12 @@
 """Linear solvers for the static step F = K u, chosen by `[simulation] solver`.
 
 - "splu": SuperLU (scipy) every step, MMD(Aᵀ+A) ordering in symmetric mode. The reference.
-- "cholmod": supernodal Cholesky from SuiteSparse through scikit-sparse (built against Debian's
-  `libsuitesparse-dev`, which `make setup` installs), AMD ordering; the symbolic analysis is reused
-  while the sparsity pattern is unchanged (steps without a break). Falls back to "splu", with a
-  note in the cache, when scikit-sparse is missing.
+- "cholmod": Cholesky from SuiteSparse through scikit-sparse (built against Debian's
+  `libsuitesparse-dev`, which `make setup` installs) on the lower triangle only. The first
+  factorization computes a nested-dissection order; later steps assemble straight into that
+  order (`elimination_index`; new dofs go last, a fresh order after REORDER_FRACTION new dofs),
+  so only a cheap "natural" analysis is needed, and none while the pattern is unchanged. Falls
+  back to "splu" when scikit-sparse is missing or K is not positive definite.
 - "pcg": conjugate gradients warm-started from the previous step's displacement and preconditioned
   by the last factorization (of an earlier step's K, mapped onto the current dofs: vertex indices
   are stable under remeshing, new dofs get a Jacobi block). When CG needs more than
@@ -196,6 +198,12 @@ def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
     if prescribed.any() and values is not None:
         rhs = rhs - K[free][:, prescribed] @ np.asarray(values)[prescribed]
     return solve_free(method, Kff, rhs, free, cache, values)
+
+
+def solve_static(K: sp.spmatrix, f: np.ndarray, prescribed: np.ndarray,
+                 values: np.ndarray | None = None) -> np.ndarray:
+    """The reference solve: u (N,) of K u = f with `prescribed` dofs at `values` (0 if None), SuperLU."""
+    return solve("splu", K, f, prescribed, values=values)[0]
 
 
 def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,

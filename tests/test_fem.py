@@ -4,9 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fem import (assemble, bar_stiffness, element_stress, solve_static, stiffness_matrix,
+from pipeline.fem import (assemble, bar_stiffness, element_stress, stiffness_matrix,
                           truss_stiffness)
 from pipeline.mesh import boundary_half_edges, grid_mesh, jittered_mesh
+from pipeline.solver import solve_static
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 

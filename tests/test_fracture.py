@@ -4,10 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fem import element_stress, solve_static, stiffness_matrix
+from pipeline.fem import element_stress, stiffness_matrix
 from pipeline.fracture import (barycentric_matrices, nodal_forces, outer_over_norm, principal_max,
                                select_break, separation_tensor, split_stress)
 from pipeline.mesh import boundary_half_edges, jittered_mesh, signed_areas
+from pipeline.solver import solve_static
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 
