@@ -26,12 +26,15 @@ def plane_stress_matrix(E: float, nu: float) -> np.ndarray:
 
 def shape_gradients(points: np.ndarray, tris: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Gradients of the linear shape functions, (m, 3, 2) in 1/m, and (m,) signed areas in m²."""
-    p = points[tris]  # (m, 3, 2)
-    area = signed_areas(points, tris)
+    x, y = points[tris, 0], points[tris, 1]  # (m, 3)
     # ∇N_i = (y_j − y_k, x_k − x_j) / (2A) for (i, j, k) cyclic.
-    pj, pk = np.roll(p, -1, axis=1), np.roll(p, -2, axis=1)
-    grad = np.stack([pj[..., 1] - pk[..., 1], pk[..., 0] - pj[..., 0]], axis=-1)
-    return grad / (2.0 * area)[:, None, None], area
+    dy = np.roll(y, -1, axis=1) - np.roll(y, -2, axis=1)
+    dx = np.roll(x, -2, axis=1) - np.roll(x, -1, axis=1)
+    area = 0.5 * ((x[:, 1] - x[:, 0]) * (y[:, 2] - y[:, 0]) - (x[:, 2] - x[:, 0]) * (y[:, 1] - y[:, 0]))
+    inv = (0.5 / area)[:, None]
+    grad = np.empty(x.shape + (2,))
+    grad[..., 0], grad[..., 1] = dy * inv, dx * inv
+    return grad, area
 
 
 def strain_displacement(grad: np.ndarray) -> np.ndarray:
@@ -57,11 +60,21 @@ def cst_stiffness(points: np.ndarray, tris: np.ndarray, E: float, nu: float, thi
     law: orthotropic constants (None: isotropic E, ν); scale: (m,) stiffness factor per element;
     geometry: `shape_gradients(points, tris)` when the caller has it already."""
     grad, area = shape_gradients(points, tris) if geometry is None else geometry
-    B = strain_displacement(grad)
     D = elasticity_matrix(E, nu, law)
-    Ke = np.transpose(B, (0, 2, 1)) @ (D @ B) * (thickness * area)[:, None, None]
-    if scale is not None:
-        Ke = Ke * scale[:, None, None]
+    # The 2×2 block of corners (i, j) is Bᵢᵀ D Bⱼ with Bᵢ = [[gxᵢ, 0], [0, gyᵢ], [gyᵢ, gxᵢ]], written
+    # out over the outer products of the corner gradients (no per-element matrix products).
+    w = thickness * area if scale is None else thickness * area * scale
+    gx, gy = grad[..., 0], grad[..., 1]
+    XX, XY = gx[:, :, None] * gx[:, None, :], gx[:, :, None] * gy[:, None, :]
+    YX, YY = np.swapaxes(XY, 1, 2), gy[:, :, None] * gy[:, None, :]
+    (d00, d01, d02), (_, d11, d12), (_, _, d22) = D
+    Ke = np.empty((len(tris), 3, 2, 3, 2))
+    Ke[:, :, 0, :, 0] = d00 * XX + d02 * (XY + YX) + d22 * YY
+    Ke[:, :, 0, :, 1] = d01 * XY + d02 * XX + d12 * YY + d22 * YX
+    Ke[:, :, 1, :, 0] = d01 * YX + d12 * YY + d02 * XX + d22 * XY
+    Ke[:, :, 1, :, 1] = d11 * YY + d12 * (XY + YX) + d22 * XX
+    Ke = Ke.reshape(len(tris), 6, 6)
+    Ke *= w[:, None, None]
     dofs = np.stack([2 * tris, 2 * tris + 1], axis=-1).reshape(len(tris), 6)
     return Ke, dofs
 
@@ -127,18 +140,28 @@ def stiffness_matrix(points: np.ndarray, tris: np.ndarray, model: str, E: float,
     return assemble(2 * len(points), Ke, dofs)
 
 
+def prescribed_load(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray, f: np.ndarray,
+                    values: np.ndarray | None = None) -> np.ndarray:
+    """(n_dofs,) f − K_·p u_p: the loads with the prescribed displacements moved to the right-hand
+    side (only its free entries are used). Ke: (k, d, d); dofs: (k, d); free: (n_dofs,) bool;
+    f: (n_dofs,) N; values: (n_dofs,) prescribed displacements (m) or None for zero."""
+    g = f.copy()
+    if values is not None and np.any(values[~free] != 0.0):
+        ue = np.where(free[dofs], 0.0, values[dofs])  # each element's prescribed displacements
+        r = np.einsum("kij,kj->ki", Ke, ue)
+        g -= np.bincount(dofs.ravel(), weights=r.ravel(), minlength=n_dofs)
+    return g
+
+
 def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray, f: np.ndarray,
-                values: np.ndarray | None = None, lower: bool = False, index: np.ndarray | None = None
-                ) -> tuple[sp.csc_matrix, np.ndarray]:
-    """The free block K_ff (CSC) and right-hand side f_f − K_fp u_p, assembled straight from the
-    element matrices (one sparse conversion, no slicing of the full K).
+                values: np.ndarray | None = None, lower: bool = False) -> tuple[sp.csc_matrix, np.ndarray]:
+    """The free block K_ff (CSC, free dofs in increasing order) and right-hand side f_f − K_fp u_p,
+    assembled straight from the element matrices (one sparse conversion, no slicing of the full K).
 
     Ke: (k, d, d); dofs: (k, d); free: (n_dofs,) bool; f: (n_dofs,) N; values: (n_dofs,) prescribed
     displacements (m) or None for zero; lower: keep only the lower triangle (half the entries, all
-    a Cholesky factorization reads); index: (n_dofs,) position of each free dof in the system
-    (−1 where prescribed; default: free dofs in increasing order), e.g. a fill-reducing order."""
-    if index is None:
-        index = np.where(free, np.cumsum(free) - 1, -1).astype(np.int32)
+    a Cholesky factorization reads; pipeline.assembly builds it faster in a node order)."""
+    index = np.where(free, np.cumsum(free) - 1, -1)
     d = dofs.shape[1]
     local = index[dofs]  # (k, d) reduced index of each element dof, −1 where prescribed
     k = int(free.sum())
@@ -155,14 +178,7 @@ def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray,
         keep = (rows >= 0) & (cols >= 0)
         data = Ke.reshape(len(Ke), d * d)[keep]
     Kff = sp.csc_matrix((data, (rows[keep], cols[keep])), shape=(k, k))
-    g = f.copy()
-    if values is not None and np.any(values[~free] != 0.0):
-        ue = np.where(free[dofs], 0.0, values[dofs])  # each element's prescribed displacements
-        r = np.einsum("kij,kj->ki", Ke, ue)
-        g -= np.bincount(dofs.ravel(), weights=r.ravel(), minlength=n_dofs)
-    rhs = np.empty(k)
-    rhs[index[free]] = g[free]
-    return Kff, rhs
+    return Kff, prescribed_load(n_dofs, Ke, dofs, free, f, values)[free]
 
 
 def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float, nu: float,
@@ -172,9 +188,14 @@ def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float
     σ = D ε (small strain), D of the plane-stress law (orthotropic if `law`), times (m,) `scale`;
     geometry: `shape_gradients(points, tris)` when the caller has it already."""
     grad, _ = shape_gradients(points, tris) if geometry is None else geometry
-    du = np.transpose(u[tris], (0, 2, 1)) @ grad  # displacement gradient ∂uₐ/∂x_b, (m, 2, 2)
-    strain = np.stack([du[:, 0, 0], du[:, 1, 1], du[:, 0, 1] + du[:, 1, 0]], axis=-1)  # (εxx, εyy, γxy) = B uₑ
-    s = strain @ elasticity_matrix(E, nu, law).T
+    gx, gy = grad[..., 0], grad[..., 1]
+    ux, uy = u[tris, 0], u[tris, 1]  # (m, 3)
+    exx, eyy = np.einsum("mj,mj->m", ux, gx), np.einsum("mj,mj->m", uy, gy)
+    gxy = np.einsum("mj,mj->m", ux, gy) + np.einsum("mj,mj->m", uy, gx)  # (εxx, εyy, γxy) = B uₑ
+    D = elasticity_matrix(E, nu, law)
+    s = [D[r, 0] * exx + D[r, 1] * eyy + D[r, 2] * gxy for r in range(3)]  # σxx, σyy, σxy
     if scale is not None:
-        s = s * scale[:, None]
-    return np.stack([np.stack([s[:, 0], s[:, 2]], -1), np.stack([s[:, 2], s[:, 1]], -1)], axis=1)
+        s = [c * scale for c in s]
+    sigma = np.empty((len(tris), 2, 2))
+    sigma[:, 0, 0], sigma[:, 1, 1], sigma[:, 0, 1], sigma[:, 1, 0] = s[0], s[1], s[2], s[2]
+    return sigma

@@ -11,37 +11,50 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _outer_components(a: np.ndarray) -> np.ndarray:
-    """The three distinct entries (xx, xy, yy) of m(a) = a aᵀ / |a| for (..., 2) vectors: (..., 3)."""
-    x, y = a[..., 0], a[..., 1]
+def _outer_components(x: np.ndarray, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The three distinct entries (xx, xy, yy) of m(a) = a aᵀ / |a| for vectors a = (x, y) given by
+    their (k,) components: (3, k), into `out` if given."""
     norm = np.hypot(x, y)
     inv = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0.0)
-    return np.stack([x * x * inv, x * y * inv, y * y * inv], axis=-1)
+    out = np.empty((3,) + np.shape(x)) if out is None else out
+    xi = x * inv
+    out[0], out[1], out[2] = xi * x, xi * y, y * inv * y
+    return out
 
 
-def _symmetric(c: np.ndarray) -> np.ndarray:
-    """(..., 2, 2) symmetric tensors from their (..., 3) entries (xx, xy, yy)."""
-    return np.stack([c[..., [0, 1]], c[..., [1, 2]]], axis=-2)
+def _symmetric(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """(k, 2, 2) symmetric tensors from their (k,) entries."""
+    t = np.empty(xx.shape + (2, 2))
+    t[..., 0, 0], t[..., 0, 1], t[..., 1, 0], t[..., 1, 1] = xx, xy, xy, yy
+    return t
 
 
 def outer_over_norm(a: np.ndarray) -> np.ndarray:
     """m(a) = a aᵀ / |a| for (..., 2) vectors, 0 where a = 0 (paper eq. 5). Returns (..., 2, 2)."""
-    return _symmetric(_outer_components(a))
+    return _symmetric(*_outer_components(a[..., 0], a[..., 1]))
+
+
+def _eigen_components(a: np.ndarray, b: np.ndarray, c: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eigenvalues λ₁ ≤ λ₂ of symmetric [[a, b], [b, c]] and the entries (xx, xy, yy) of the
+    projector P₂ = n₂n₂ᵀ onto λ₂'s eigenvector (I/2 where λ₁ = λ₂), all (k,)."""
+    mean = 0.5 * (a + c)
+    radius = np.hypot(0.5 * (a - c), b)
+    lam1 = mean - radius
+    round_ = radius > 0.0
+    inv = np.divide(0.5, radius, out=np.zeros_like(radius), where=round_)
+    pxx = np.where(round_, (a - lam1) * inv, 0.5)
+    pxy = b * inv
+    pyy = np.where(round_, (c - lam1) * inv, 0.5)
+    return lam1, mean + radius, pxx, pxy, pyy
 
 
 def symmetric_eigen(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed-form eigen-decomposition of symmetric (k, 2, 2) tensors: eigenvalues λ₁ ≤ λ₂ (k,)
     and the projector P₂ = n₂n₂ᵀ (k, 2, 2) onto the eigenvector of λ₂ (P₁ = I − P₂). Where λ₁ = λ₂
     the projector is I/2, which gives the same tensor splits as any eigenbasis."""
-    a, b, c = t[:, 0, 0], t[:, 0, 1], t[:, 1, 1]
-    mean = 0.5 * (a + c)
-    radius = np.hypot(0.5 * (a - c), b)
-    lam1, lam2 = mean - radius, mean + radius
-    eye = np.eye(2)
-    safe = np.where(radius > 0.0, 2.0 * radius, 1.0)
-    p2 = (t - lam1[:, None, None] * eye) / safe[:, None, None]
-    p2 = np.where((radius > 0.0)[:, None, None], p2, 0.5 * eye)
-    return lam1, lam2, p2
+    lam1, lam2, pxx, pxy, pyy = _eigen_components(t[:, 0, 0], t[:, 0, 1], t[:, 1, 1])
+    return lam1, lam2, _symmetric(pxx, pxy, pyy)
 
 
 def split_stress(sigma: np.ndarray, eigen: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -49,10 +62,13 @@ def split_stress(sigma: np.ndarray, eigen: tuple | None = None) -> tuple[np.ndar
     σ⁺ = Σ max(0, vᵢ) nᵢnᵢᵀ, σ⁻ = Σ min(0, vᵢ) nᵢnᵢᵀ over the eigenpairs (vᵢ, nᵢ) of σ.
     eigen: `symmetric_eigen(sigma)` when the caller has it already."""
     lam1, lam2, p2 = symmetric_eigen(sigma) if eigen is None else eigen
-    p1 = np.eye(2) - p2
-    plus = np.maximum(lam1, 0.0)[:, None, None] * p1 + np.maximum(lam2, 0.0)[:, None, None] * p2
-    minus = np.minimum(lam1, 0.0)[:, None, None] * p1 + np.minimum(lam2, 0.0)[:, None, None] * p2
-    return plus, minus
+    pxx, pxy, pyy = p2[:, 0, 0], p2[:, 0, 1], p2[:, 1, 1]
+    out = []
+    for clip in (np.maximum, np.minimum):  # σ⁺, then σ⁻
+        v1, v2 = clip(lam1, 0.0), clip(lam2, 0.0)
+        d = v2 - v1  # v₁ P₁ + v₂ P₂ = v₁ I + (v₂ − v₁) P₂
+        out.append(_symmetric(v1 + d * pxx, d * pxy, v1 + d * pyy))
+    return out[0], out[1]
 
 
 def barycentric_matrices(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -75,20 +91,21 @@ def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarra
     """
     from .fem import shape_gradients
 
-    # β's spatial columns, (m, 3, 2): βᵢₖ = ∂Nᵢ/∂xₖ
+    # β's spatial columns βᵢₖ = ∂Nᵢ/∂xₖ; Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (2, 2), and with σ
+    # symmetric fᵢ = −(s/2) Fg σ βᵢ. Written out per component: no 2×2 matrix products per element.
     beta = shape_gradients(ref_points, tris)[0] if grad is None else grad
-    # Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (m, 2, 2); then fᵢ = −(s/2) Σₖ βᵢₖ (Fg σᵀ)_{·k}.
-    # sigma may carry leading batch axes (e.g. σ⁺ and σ⁻ stacked): they broadcast over the element axis.
-    Fg = np.transpose(cur_points[tris], (0, 2, 1)) @ beta
-    return -0.5 * volume[:, None, None] * (beta @ (sigma @ np.transpose(Fg, (0, 2, 1))))
-
-
-def _scatter(tris: np.ndarray, values: np.ndarray, n_nodes: int) -> np.ndarray:
-    """Sum per-corner values (m, 3, ...) onto nodes: (n_nodes, ...)."""
-    flat = values.reshape(tris.size, -1)
-    idx = tris.ravel()
-    out = np.stack([np.bincount(idx, weights=flat[:, c], minlength=n_nodes) for c in range(flat.shape[1])], -1)
-    return out.reshape((n_nodes,) + values.shape[2:])
+    gx, gy = beta[..., 0], beta[..., 1]  # (m, 3)
+    px, py = cur_points[tris, 0], cur_points[tris, 1]
+    F00, F01 = np.einsum("mj,mj->m", px, gx), np.einsum("mj,mj->m", px, gy)
+    F10, F11 = np.einsum("mj,mj->m", py, gx), np.einsum("mj,mj->m", py, gy)
+    sxx, sxy, syy = sigma[..., 0, 0], sigma[..., 0, 1], sigma[..., 1, 1]  # (..., m)
+    h = -0.5 * volume
+    G00, G01 = h * (F00 * sxx + F01 * sxy), h * (F00 * sxy + F01 * syy)
+    G10, G11 = h * (F10 * sxx + F11 * sxy), h * (F10 * sxy + F11 * syy)
+    out = np.empty(sxx.shape + (3, 2))
+    out[..., 0] = G00[..., None] * gx + G01[..., None] * gy
+    out[..., 1] = G10[..., None] * gx + G11[..., None] * gy
+    return out
 
 
 def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray, n_nodes: int
@@ -98,22 +115,27 @@ def separation_tensor(tris: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray,
     # One scatter of everything per corner: f⁺ (2), f⁻ (2) and m(f⁺) − m(f⁻) (3 distinct entries);
     # the sums of m(f±) enter ζ only through their difference.
     k = tris.size
-    per_corner = np.empty((k, 7))
-    per_corner[:, 0:2] = f_plus.reshape(k, 2)
-    per_corner[:, 2:4] = f_minus.reshape(k, 2)
-    per_corner[:, 4:7] = _outer_components(f_plus.reshape(k, 2)) - _outer_components(f_minus.reshape(k, 2))
-    sums = _scatter(tris, per_corner.reshape(len(tris), 3, 7), n_nodes)  # (n, 7)
-    zeta = 0.5 * (-_outer_components(sums[:, 0:2]) + _outer_components(sums[:, 2:4]) + sums[:, 4:7])
-    return _symmetric(zeta)
+    fp, fm = f_plus.reshape(k, 2), f_minus.reshape(k, 2)
+    per_corner = np.empty((7, k))
+    per_corner[0], per_corner[1], per_corner[2], per_corner[3] = fp[:, 0], fp[:, 1], fm[:, 0], fm[:, 1]
+    _outer_components(fp[:, 0], fp[:, 1], out=per_corner[4:7])
+    per_corner[4:7] -= _outer_components(fm[:, 0], fm[:, 1])
+    idx = tris.ravel()
+    sums = [np.bincount(idx, weights=row, minlength=n_nodes) for row in per_corner]  # 7 scatters
+    zeta = _outer_components(sums[2], sums[3]) - _outer_components(sums[0], sums[1])
+    zeta += np.array(sums[4:7])
+    zeta *= 0.5
+    return _symmetric(zeta[0], zeta[1], zeta[2])
 
 
 def principal_max(tensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Largest eigenvalue (k,) and its unit eigenvector (k, 2) of symmetric (k, 2, 2) tensors."""
-    _, lam2, p2 = symmetric_eigen(tensors)
+    _, lam2, pxx, pxy, pyy = _eigen_components(tensors[:, 0, 0], tensors[:, 0, 1], tensors[:, 1, 1])
     # The eigenvector is the larger column of its projector, normalized (sign: first nonzero ≥ 0).
-    col = np.where((np.abs(p2[:, 0, 0]) >= np.abs(p2[:, 1, 1]))[:, None], p2[:, :, 0], p2[:, :, 1])
-    vec = col / np.linalg.norm(col, axis=1, keepdims=True)
-    return lam2, vec
+    first = np.abs(pxx) >= np.abs(pyy)
+    cx, cy = np.where(first, pxx, pxy), np.where(first, pxy, pyy)
+    norm = np.hypot(cx, cy)
+    return lam2, np.stack([cx / norm, cy / norm], axis=-1)
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from typing import Callable
 import numpy as np
 
 from . import cracks as crk
-from .fem import element_matrices, element_stress, free_system, shape_gradients
+from .fem import element_matrices, element_stress, shape_gradients
 from .fileio import write_bytes, write_json
 from .formation import element_factor, make_formation
 from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
@@ -37,7 +37,7 @@ from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, sign
 from .plyio import ply_bytes
 from .remesh import break_node, extend_by_parents, extend_labels
 from .scene import Scene
-from .solver import SolverCache, elimination_index, solve_free, wants_lower
+from .solver import SolverCache, solve_elements
 from .tolerances import TOL
 
 
@@ -252,13 +252,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         forces = forces * scales[owner][:, None]
     np.add.at(f, 2 * state.force_nodes[active], forces[active, 0])
     np.add.at(f, 2 * state.force_nodes[active] + 1, forces[active, 1])
-    prescribed = np.repeat(state.anchored | held, 2)
     values = None if state.grip is None else _prescribed_values(state, scene, k, held)
-    free = ~prescribed
-    lower = wants_lower(scene.simulation.solver, int(free.sum()))
-    index = elimination_index(scene.simulation.solver, free, state.solver_cache)
-    Kff, rhs = free_system(2 * n, Ke, dofs, free, f, values, lower, index)
-    u, cache = solve_free(scene.simulation.solver, Kff, rhs, free, state.solver_cache, values, lower, index)
+    u, cache = solve_elements(scene.simulation.solver, Ke, dofs, ~(state.anchored | held), f, state.solver_cache,
+                              values)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
 

@@ -2,11 +2,13 @@
 
 - "splu": SuperLU (scipy) every step, MMD(Aᵀ+A) ordering in symmetric mode. The reference.
 - "cholmod": Cholesky from SuiteSparse through scikit-sparse (built against Debian's
-  `libsuitesparse-dev`, which `make setup` installs) on the lower triangle only. The first
-  factorization computes a nested-dissection order; later steps assemble straight into that
-  order (`elimination_index`; new dofs go last, a fresh order after REORDER_FRACTION new dofs),
-  so only a cheap "natural" analysis is needed, and none while the pattern is unchanged. Falls
-  back to "splu" when scikit-sparse is missing or K is not positive definite.
+  `libsuitesparse-dev`, which `make setup` installs) on the lower triangle only. A step assembles
+  K's free block straight into CHOLMOD's input (pipeline.assembly: node-based pattern, cached
+  scatter map while the topology stays). The first factorization computes a nested-dissection
+  order of the nodes; later steps keep it (nodes that stay free keep their place, new nodes go
+  last, a fresh order after REORDER_FRACTION new nodes), so only a cheap "natural" analysis is
+  needed, and none while the pattern is unchanged. Falls back to "splu" when scikit-sparse is
+  missing or K is not positive definite.
 - "pcg": conjugate gradients warm-started from the previous step's displacement and preconditioned
   by the last factorization (of an earlier step's K, mapped onto the current dofs: vertex indices
   are stable under remeshing, new dofs get a Jacobi block). When CG needs more than
@@ -26,6 +28,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg, splu
 
+from .assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, update_pattern
+from .fem import free_system, prescribed_load
+
 PCG_RTOL = 1e-12
 PCG_REFACTOR_ITERATIONS = 40
 
@@ -40,8 +45,9 @@ class Factor:
     kind: str
     symbolic: object = None
     pattern: tuple | None = None
-    # CHOLMOD: the elimination order as global dof ids (reduced position p is dof order[p]) and how
-    # many dofs were appended to it since it was last computed afresh.
+    # CHOLMOD from element matrices: the assembly pattern, the elimination order as node ids
+    # (position p is node order[p]) and how many nodes were appended to it since it was computed.
+    lower: LowerPattern | None = None
     order: np.ndarray | None = None
     appended: int = 0
 
@@ -89,67 +95,100 @@ def _full(lower: sp.spmatrix) -> sp.csc_matrix:
 REORDER_FRACTION = 0.02
 
 
-def elimination_index(method: str, free: np.ndarray, cache: SolverCache | None) -> np.ndarray | None:
-    """(N,) int32 position of every free dof in the system to assemble (−1: prescribed), or None
-    for the plain numbering. For CHOLMOD the last factorization's fill-reducing order is reused:
-    dofs that stayed free keep their order, new free dofs (a break appends vertices) go last, so
-    the matrix arrives already permuted and needs only a cheap "natural" analysis. A fresh order
-    (nested dissection) is computed when there is none, or after REORDER_FRACTION new dofs."""
-    factor = cache.factor if cache is not None else None
-    if (resolve_method(method, int(free.sum())) != "cholmod" or factor is None or factor.order is None
-            or factor.appended > REORDER_FRACTION * len(factor.order)):
-        return None
-    N = len(free)
-    order = factor.order[factor.order < N]
-    order = order[free[order]]
-    known = np.zeros(N, dtype=bool)
-    known[order] = True
-    order = np.concatenate([order, np.flatnonzero(free & ~known)])
-    index = np.full(N, -1, dtype=np.int32)
-    index[order] = np.arange(len(order), dtype=np.int32)
-    return index
+def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndarray, **fields) -> Factor:
+    """Numeric Cholesky of Kc with `symbolic`; pivoted LU (SuperLU) when Kc is not positive
+    definite (elements inverted after long plastic deformation). only_lower: Kc holds its lower
+    triangle only; fields: kept on the Factor."""
+    from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
+    try:
+        return Factor(solve=symbolic.cholesky(Kc), free=free, kind="cholmod", symbolic=symbolic, **fields)
+    except CholmodNotPositiveDefiniteError:
+        lu = splu(_full(Kc) if only_lower else Kc, permc_spec="MMD_AT_PLUS_A")
+        return Factor(solve=lu.solve, free=free, kind="splu")
 
 
 def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | None = None,
-              lower: bool = False, index: np.ndarray | None = None) -> Factor:
+              lower: bool = False) -> Factor:
     """Factorize the free block: "cholmod" when available (reusing `previous`'s symbolic analysis
     when the pattern is the same), else SuperLU. lower: Kff holds only its lower triangle (all
-    that CHOLMOD reads); index: the numbering Kff was assembled in (`elimination_index`), None for
-    the plain one."""
+    that CHOLMOD reads)."""
     if lower and not (kind == "cholmod" and cholmod_available()):
         Kff, lower = _full(Kff), False
     if kind == "cholmod" and cholmod_available():
-        from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+        from sksparse.cholmod import analyze
 
         Kc = sp.csc_matrix(Kff)
         Kc.sort_indices()
         pattern = (Kc.indptr, Kc.indices)
-        dof_of = np.empty(Kc.shape[0], dtype=np.int64)  # the global dof of each reduced position
-        if index is None:
-            dof_of[:] = np.flatnonzero(free)
-        else:
-            dof_of[index[free]] = np.flatnonzero(free)
-        appended = 0
         if previous is not None and previous.kind == "cholmod" and _same_pattern(previous.pattern, pattern):
             symbolic = previous.symbolic
-            appended = previous.appended
-        elif index is not None:
-            symbolic = analyze(Kc, ordering_method="natural")  # already in fill-reducing order
-            appended = (previous.appended if previous is not None else 0) + max(
-                0, Kc.shape[0] - (len(previous.order) if previous is not None and previous.order is not None else 0))
         else:
             symbolic = analyze(Kc, ordering_method="nesdis")
-        try:
-            f = symbolic.cholesky(Kc)
-            return Factor(solve=f, free=free, kind="cholmod", symbolic=symbolic, pattern=pattern,
-                          order=dof_of[f.P()], appended=appended)
-        except CholmodNotPositiveDefiniteError:
-            # K lost definiteness (elements inverted after long plastic deformation): pivoted LU.
-            lu = splu(_full(Kc) if lower else Kc, permc_spec="MMD_AT_PLUS_A")
-            return Factor(solve=lu.solve, free=free, kind="splu")
+        return _cholmod_factor(Kc, symbolic, lower, free, pattern=pattern)
     lu = splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
               options={"SymmetricMode": True})
     return Factor(solve=lu.solve, free=free, kind="splu")
+
+
+def node_positions(free_nodes: np.ndarray, previous: Factor | None) -> np.ndarray | None:
+    """(n,) int64 elimination position of every free node (−1: prescribed) from `previous`'s node
+    order: nodes that stay free keep their order, new free nodes (a break appends vertices) go
+    last. None when a fresh order is due: no previous order, or more than REORDER_FRACTION of the
+    nodes appended since the last fresh one."""
+    if previous is None or previous.kind != "cholmod" or previous.order is None \
+            or previous.appended > REORDER_FRACTION * len(previous.order):
+        return None
+    n = len(free_nodes)
+    order = previous.order[previous.order < n]
+    order = order[free_nodes[order]]
+    known = np.zeros(n, dtype=bool)
+    known[order] = True
+    order = np.concatenate([order, np.flatnonzero(free_nodes & ~known)])
+    position = np.full(n, -1, dtype=np.int64)
+    position[order] = np.arange(len(order))
+    return position
+
+
+def _node_order(pattern: LowerPattern) -> np.ndarray:
+    """A nested-dissection order (CHOLMOD's, METIS) of the pattern's node graph, as positions."""
+    from sksparse.cholmod import analyze
+
+    graph = pattern.node_graph()
+    f = graph.shape[0]
+    # analyze reads the pattern only; a dominant diagonal keeps the matrix formally definite
+    perm = analyze(graph + sp.identity(f, format="csc") * (1.0 + np.diff(graph.indptr).max()),
+                   ordering_method="nesdis").P()
+    return perm
+
+
+def factorize_elements(Ke: np.ndarray, corners: np.ndarray, free_nodes: np.ndarray, previous: Factor | None
+                       ) -> tuple[Factor, np.ndarray]:
+    """CHOLMOD factorization of the free block of the elements' K (pipeline.assembly) in the node
+    order of `previous` (or a fresh one); returns it and the (n,) elimination positions of the
+    nodes. Ke: (k, d, d); corners: (k, d/2) node ids; free_nodes: (n,) bool."""
+    from sksparse.cholmod import analyze
+
+    position = node_positions(free_nodes, previous)
+    appended = 0
+    if position is None:  # a fresh order: the node graph in natural numbering, ordered by METIS
+        natural = natural_positions(free_nodes)
+        perm = _node_order(lower_pattern(corners, natural))
+        position = np.full(len(free_nodes), -1, dtype=np.int64)
+        position[np.flatnonzero(free_nodes)[perm]] = np.arange(len(perm))
+    else:
+        appended = previous.appended + max(0, int(free_nodes.sum()) - len(previous.order))
+    old = previous.lower if previous is not None else None
+    pattern = update_pattern(old, corners, position) if old is not None else None
+    if pattern is None:
+        pattern = lower_pattern(corners, position)
+    Kc = lower_matrix(pattern, Ke)
+    symbolic = previous.symbolic if pattern is old else analyze(Kc, ordering_method="natural")
+    order = np.empty(pattern.n_free // 2, dtype=np.int64)
+    order[position[free_nodes]] = np.flatnonzero(free_nodes)
+    factor = _cholmod_factor(Kc, symbolic, True, np.repeat(free_nodes, 2), lower=pattern, order=order,
+                             appended=appended)
+    return factor, position
 
 
 def _preconditioner(factor: Factor, free: np.ndarray, diag: np.ndarray) -> LinearOperator:
@@ -179,11 +218,6 @@ def _preconditioner(factor: Factor, free: np.ndarray, diag: np.ndarray) -> Linea
     return LinearOperator((k, k), matvec=apply, dtype=np.float64)
 
 
-def wants_lower(method: str, n_free: int) -> bool:
-    """Whether `method` needs only the lower triangle of the free block (CHOLMOD reads no more)."""
-    return resolve_method(method, n_free) == "cholmod"
-
-
 def solve(method: str, K: sp.csr_matrix, f: np.ndarray, prescribed: np.ndarray,
           cache: SolverCache | None = None, values: np.ndarray | None = None) -> tuple[np.ndarray, SolverCache]:
     """Solve K u = f with the `prescribed` dofs at `values` (default 0) by `method`.
@@ -207,20 +241,11 @@ def solve_static(K: sp.spmatrix, f: np.ndarray, prescribed: np.ndarray,
 
 
 def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
-               cache: SolverCache | None = None, values: np.ndarray | None = None, lower: bool = False,
-               index: np.ndarray | None = None) -> tuple[np.ndarray, SolverCache]:
+               cache: SolverCache | None = None, values: np.ndarray | None = None, lower: bool = False
+               ) -> tuple[np.ndarray, SolverCache]:
     """Solve the free block Kff x = rhs (k = free.sum() unknowns) by `method` and return the full
     u (N,): x on the free dofs, `values` (or 0) on the others; and the new cache. lower: Kff holds
-    only its lower triangle (enough for "cholmod"; see `wants_lower`); index: the numbering of Kff
-    and rhs from `elimination_index` (None: free dofs in increasing order)."""
-    if index is not None:
-        if resolve_method(method, int(free.sum())) != "cholmod":
-            raise ValueError("an elimination index is only for the cholmod solver")
-        u = np.zeros(len(free)) if values is None else np.where(free, 0.0, values)
-        previous = cache.factor if cache is not None else None
-        factor = factorize(Kff, free, "cholmod", previous, lower, index)
-        u[free] = factor.solve(rhs)[index[free]]
-        return u, SolverCache(u=u, factor=factor if factor.kind == "cholmod" else None, method=factor.kind)
+    only its lower triangle (enough for "cholmod")."""
     N = len(free)
     u = np.zeros(N) if values is None else np.where(free, 0.0, values)
     if not free.any():
@@ -249,3 +274,28 @@ def solve_free(method: str, Kff: sp.spmatrix, rhs: np.ndarray, free: np.ndarray,
     u[free] = factor.solve(rhs)
     used = "pcg" if method == "pcg" else factor.kind
     return u, SolverCache(u=u, factor=factor if method in ("pcg", "cholmod") else None, method=used)
+
+
+def solve_elements(method: str, Ke: np.ndarray, dofs: np.ndarray, free_nodes: np.ndarray, f: np.ndarray,
+                   cache: SolverCache | None = None, values: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, SolverCache]:
+    """Solve K u = f for K assembled from element matrices, every dof of the nodes not in
+    `free_nodes` prescribed at `values` (default 0); the simulation's entry point.
+
+    Ke: (k, d, d) N/m; dofs: (k, d) global dofs (x₀, y₀, x₁, y₁, … of each element's nodes);
+    free_nodes: (n,) bool; f: (2n,) N; values: (2n,) m or None. Returns u (2n,) m and the cache.
+    "cholmod" assembles the lower triangle in its kept node order (`factorize_elements`); the
+    other methods the free block in natural order (fem.free_system)."""
+    free = np.repeat(free_nodes, 2)
+    if resolve_method(method, int(free.sum())) == "cholmod" and free.any():
+        u = np.zeros(len(free)) if values is None else np.where(free, 0.0, values)
+        previous = cache.factor if cache is not None else None
+        factor, position = factorize_elements(Ke, dofs[:, 0::2] // 2, free_nodes, previous)
+        g = prescribed_load(len(free), Ke, dofs, free, f, values)
+        index = np.stack([2 * position, 2 * position + 1], axis=-1).ravel()  # dof positions, < 0 prescribed
+        rhs = np.empty(int(free.sum()))
+        rhs[index[free]] = g[free]
+        u[free] = factor.solve(rhs)[index[free]]
+        return u, SolverCache(u=u, factor=factor if factor.kind == "cholmod" else None, method=factor.kind)
+    Kff, rhs = free_system(len(free), Ke, dofs, free, f, values)
+    return solve_free(method, Kff, rhs, free, cache, values)

@@ -114,3 +114,30 @@ def test_free_system_equals_the_sliced_global_matrix():
     Kff, rhs = free_system(n, Ke, dofs, free, f, values)
     np.testing.assert_allclose(Kff.toarray(), K[free][:, free].toarray(), rtol=1e-12, atol=1e-6)
     np.testing.assert_allclose(rhs, f[free] - K[free][:, ~free] @ values[~free], rtol=1e-10, atol=1e-9)
+
+
+def test_cst_stiffness_equals_bt_d_b_t_area_and_stress_equals_d_b_u():
+    """The component-wise kernels equal the matrix definitions Kₑ = Bᵀ D B t A and σ = D B uₑ,
+    for an orthotropic law with a stiffness factor per element."""
+    from pipeline.fem import cst_stiffness, element_stress, shape_gradients, strain_displacement
+    from pipeline.material import orthotropic_law
+    from pipeline.scene import Material
+
+    rng = np.random.default_rng(4)
+    points = rng.random((12, 2))
+    tris = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [9, 10, 11], [2, 5, 8]])
+    law = orthotropic_law(Material(youngs_modulus=3e9, poisson_ratio=0.3, stiffness_ratio=2.0, fibre_angle=25.0))
+    scale = rng.uniform(0.5, 1.5, len(tris))
+    Ke, dofs = cst_stiffness(points, tris, 3e9, 0.3, 1e-4, law, scale)
+    grad, area = shape_gradients(points, tris)
+    B = strain_displacement(grad)
+    D = law.matrix()
+    ref = np.einsum("kia,ij,kjb->kab", B, D, B) * (1e-4 * area * scale)[:, None, None]
+    np.testing.assert_allclose(Ke, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    u = rng.normal(size=(12, 2)) * 1e-4
+    sigma = element_stress(points, tris, u, 3e9, 0.3, law, scale)
+    s = np.einsum("ij,kjb,kb->ki", D, B, u[tris].reshape(len(tris), 6)) * scale[:, None]
+    np.testing.assert_allclose(sigma[:, 0, 0], s[:, 0], rtol=1e-12)
+    np.testing.assert_allclose(sigma[:, 1, 1], s[:, 1], rtol=1e-12)
+    np.testing.assert_allclose(sigma[:, 0, 1], s[:, 2], rtol=1e-12)
+    np.testing.assert_array_equal(sigma[:, 0, 1], sigma[:, 1, 0])

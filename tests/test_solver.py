@@ -130,20 +130,58 @@ def test_lower_triangle_system_gives_the_same_solution(meshes, method):
     assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
 
 
-def test_reused_elimination_order_across_a_remesh_matches_the_reference(meshes):
-    if not solver.cholmod_available():
-        pytest.skip("scikit-sparse is not installed (make setup installs it)")
-    from pipeline.fem import cst_stiffness, free_system
+def _element_problem(mesh, model="cst"):
+    from pipeline.fem import element_matrices
+
+    Ke, dofs = element_matrices(mesh.pos, mesh.tris, model, E, NU, T)
+    K, f, prescribed = _problem(mesh) if model == "cst" else (None,) + _problem(mesh)[1:]
+    return Ke, dofs, f, ~prescribed[0::2]
+
+
+@pytest.mark.parametrize("method", ["splu", "cholmod", "pcg"])
+@pytest.mark.parametrize("model", ["cst", "truss"])
+def test_element_solve_matches_the_reference_across_a_remesh(meshes, method, model):
+    from pipeline.fem import stiffness_matrix
 
     cache = None
     for step, mesh in enumerate(meshes):
-        Ke, dofs = cst_stiffness(mesh.pos, mesh.tris, E, NU, T)
-        K, f, prescribed = _problem(mesh)
-        free = ~prescribed
-        index = solver.elimination_index("cholmod", free, cache)
-        assert (index is None) == (step == 0)  # the second solve reuses the first one's order
-        Kff, rhs = free_system(len(free), Ke, dofs, free, f, lower=True, index=index)
-        u, cache = solver.solve_free("cholmod", Kff, rhs, free, cache, lower=True, index=index)
-        ref = solver.solve("splu", K, f, prescribed)[0]
+        Ke, dofs, f, free_nodes = _element_problem(mesh, model)
+        values = np.where(np.repeat(free_nodes, 2), 0.0, 1e-5 * np.arange(2 * mesh.n_nodes) / mesh.n_nodes)
+        u, cache = solver.solve_elements(method, Ke, dofs, free_nodes, f, cache, values)
+        K = stiffness_matrix(mesh.pos, mesh.tris, model, E, NU, T)
+        ref = solver.solve("splu", K, f, ~np.repeat(free_nodes, 2), values=values)[0]
         assert np.linalg.norm(u - ref) <= 1e-8 * np.linalg.norm(ref)
-        assert sorted(cache.factor.order.tolist()) == np.flatnonzero(free).tolist()
+        if method == "cholmod" and solver.cholmod_available():
+            # the second solve keeps the first one's node order and appends the new nodes
+            assert sorted(cache.factor.order.tolist()) == np.flatnonzero(free_nodes).tolist()
+            assert cache.factor.appended == (0 if step == 0 else int(free_nodes.sum()) - len(first_order))
+            if step == 0:
+                first_order = cache.factor.order
+            else:
+                assert np.array_equal(cache.factor.order[:len(first_order)], first_order)
+
+
+def test_element_solve_reuses_pattern_and_analysis_for_an_unchanged_topology(meshes):
+    if not solver.cholmod_available():
+        pytest.skip("scikit-sparse is not installed (make setup installs it)")
+    m0, _ = meshes
+    Ke, dofs, f, free_nodes = _element_problem(m0)
+    _, c1 = solver.solve_elements("cholmod", Ke, dofs, free_nodes, f)
+    u2, c2 = solver.solve_elements("cholmod", 2.0 * Ke, dofs, free_nodes, f, c1)
+    assert c2.factor.lower is c1.factor.lower and c2.factor.symbolic is c1.factor.symbolic
+    np.testing.assert_allclose(2.0 * u2, c1.u, rtol=1e-10, atol=1e-12 * np.abs(c1.u).max())
+
+
+def test_element_solve_of_an_indefinite_matrix_falls_back_to_pivoted_lu():
+    if not solver.cholmod_available():
+        pytest.skip("scikit-sparse is not installed (make setup installs it)")
+    from pipeline.fem import assemble
+
+    mesh = jittered_mesh(0.3, 0.2, 40, 0.3, np.random.default_rng(1))
+    Ke, dofs, f, free_nodes = _element_problem(mesh)
+    Ke = Ke * np.where(np.arange(len(Ke)) % 3 == 0, -1.0, 1.0)[:, None, None]  # inverted elements
+    u, cache = solver.solve_elements("cholmod", Ke, dofs, free_nodes, f)
+    free = np.repeat(free_nodes, 2)
+    residual = (assemble(len(free), Ke, dofs) @ u - f)[free]
+    assert cache.method == "splu"
+    assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm(f)
