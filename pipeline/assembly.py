@@ -18,6 +18,7 @@ the same factor values) until the next fresh order rebuilds the pattern.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
@@ -72,11 +73,19 @@ def natural_positions(free_nodes: np.ndarray) -> np.ndarray:
     return np.where(free_nodes, np.cumsum(free_nodes) - 1, -1).astype(np.int64)
 
 
+@lru_cache(maxsize=None)
+def _corner_pairs(c: int) -> tuple[np.ndarray, np.ndarray]:
+    """The off-diagonal corner pairs (a < b) of an element with c corners (read-only)."""
+    ca, cb = np.triu_indices(c, 1)
+    ca.flags.writeable = cb.flags.writeable = False
+    return ca, cb
+
+
 def _edges(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Corner pairs off the diagonal of elements with (k, c) node positions: (ca, cb) local corners,
     and per (element, pair) the row and column node position, both-free mask and whether b's
     node is the row node."""
-    ca, cb = np.triu_indices(pos.shape[1], 1)
+    ca, cb = _corner_pairs(pos.shape[1])
     pa, pb = pos[:, ca], pos[:, cb]
     return ca, cb, np.maximum(pa, pb), np.minimum(pa, pb), (pa >= 0) & (pb >= 0), pa < pb
 
@@ -105,16 +114,20 @@ def _scalar_pattern(bptr: np.ndarray, brow: np.ndarray) -> tuple[np.ndarray, np.
     return indptr, indices, start0
 
 
+@lru_cache(maxsize=None)
 def _local_pairs(c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For elements of c corners: the local dof pairs (a ≤ b), and per pair its corner pair (an
     index into the c diagonal blocks followed by the off-diagonal edges of `_edges`) and the
     components (ra, rb) of its two dofs."""
     a, b = np.triu_indices(2 * c)
-    ca, cb = np.triu_indices(c, 1)
+    ca, cb = _corner_pairs(c)
     block = np.empty((c, c), dtype=np.int64)
     block[np.arange(c), np.arange(c)] = np.arange(c)
     block[ca, cb] = c + np.arange(len(ca))
-    return a, b, block[a // 2, b // 2], a % 2, b % 2
+    out = (a, b, block[a // 2, b // 2], a % 2, b % 2)
+    for x in out:
+        x.flags.writeable = False  # cached: shared by every call
+    return out
 
 
 def _element_slots(pos: np.ndarray, bptr: np.ndarray, bkeys: np.ndarray, start0: np.ndarray
@@ -242,7 +255,8 @@ def update_pattern(old: LowerPattern, corners: np.ndarray, position: np.ndarray)
 def lower_values(pattern: LowerPattern, Ke: np.ndarray) -> np.ndarray:
     """(nnz,) CSC data of the free block's lower triangle from (k, d, d) element matrices."""
     a, b = pattern.local
-    values = Ke[:, a, b].ravel()
+    d = Ke.shape[-1]
+    values = np.take(Ke.reshape(len(Ke), d * d), a * d + b, axis=1).ravel()
     return np.bincount(pattern.slot, weights=values, minlength=pattern.nnz + 1)[1:]
 
 

@@ -44,6 +44,22 @@ def write_bytes(path: str | Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def record_json(record: dict) -> bytes:
+    """A dict as stable JSON (sorted keys), one top-level key per line and one line per item of a
+    top-level list: readable and diffable, yet written by json's C encoder (an indented dump runs
+    its pure-Python one, which dominated writing a step with many cracks)."""
+    lines = []
+    for key in sorted(record):
+        value = record[key]
+        if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+            items = ",\n  ".join(json.dumps(v, sort_keys=True) for v in value)
+            text = f"[\n  {items}\n ]"
+        else:
+            text = json.dumps(value, sort_keys=True)
+        lines.append(f" {json.dumps(key)}: {text}")
+    return ("{\n" + ",\n".join(lines) + "\n}\n").encode()
+
+
 def write_json(path: str | Path, obj: object) -> None:
     """Write `obj` as stable, indented JSON (sorted keys) atomically."""
     write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())

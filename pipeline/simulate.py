@@ -27,7 +27,7 @@ import numpy as np
 
 from . import cracks as crk
 from .fem import element_matrices, element_stress, shape_gradients
-from .fileio import write_bytes, write_json
+from .fileio import record_json, write_bytes, write_json
 from .formation import element_factor, make_formation
 from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
                        split_stress, symmetric_eigen)
@@ -313,8 +313,6 @@ def step_name(k: int) -> str:
 
 def step_files(scene: Scene, state: State, report: StepReport) -> dict[str, bytes]:
     """The step's PLY and cracks JSON (contract in DESIGN.md), as bytes keyed by file name."""
-    import json
-
     mesh = state.mesh
     uv = mesh.rest / np.array([scene.sheet.width, scene.sheet.height])
     fields = {
@@ -332,7 +330,7 @@ def step_files(scene: Scene, state: State, report: StepReport) -> dict[str, byte
     }
     name = step_name(report.step)
     return {f"{name}.ply": ply_bytes(fields, mesh.tris),
-            f"{name}.cracks.json": (json.dumps(record, indent=1, sort_keys=True) + "\n").encode()}
+            f"{name}.cracks.json": record_json(record)}
 
 
 def run(scene: Scene, out_dir: str | Path, log: Callable[[str], None] = print) -> State:

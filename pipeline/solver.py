@@ -91,6 +91,16 @@ def _full(lower: sp.spmatrix) -> sp.csc_matrix:
     return sp.csc_matrix(lower + sp.tril(lower, -1).T)
 
 
+# CHOLMOD's own switch picks supernodal (BLAS) factors from ~1k nodes on, which measured slower here
+# below ~5k nodes (1058 nodes: 2.5 ms supernodal, 1.0 ms simplicial; 3.3k: 6.9 / 5.7 ms; 10k:
+# 25 / 32 ms): below this many free dofs the factor is simplicial.
+SIMPLICIAL_BELOW = 12_000
+
+
+def _analysis_mode(n_free: int) -> str:
+    return "simplicial" if n_free < SIMPLICIAL_BELOW else "auto"
+
+
 # Re-order from scratch once the dofs appended to a reused elimination order exceed this fraction.
 REORDER_FRACTION = 0.02
 
@@ -102,7 +112,12 @@ def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndar
     from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
     try:
-        return Factor(solve=symbolic.cholesky(Kc), free=free, kind="cholmod", symbolic=symbolic, **fields)
+        factor = symbolic.cholesky(Kc)
+        # A simplicial factor is LDLᵀ, which runs through an indefinite K without complaint: its D
+        # shows it (a supernodal LLᵀ raises instead).
+        if Kc.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
+            raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
+        return Factor(solve=factor, free=free, kind="cholmod", symbolic=symbolic, **fields)
     except CholmodNotPositiveDefiniteError:
         lu = splu(_full(Kc) if only_lower else Kc, permc_spec="MMD_AT_PLUS_A")
         return Factor(solve=lu.solve, free=free, kind="splu")
@@ -124,7 +139,7 @@ def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | 
         if previous is not None and previous.kind == "cholmod" and _same_pattern(previous.pattern, pattern):
             symbolic = previous.symbolic
         else:
-            symbolic = analyze(Kc, ordering_method="nesdis")
+            symbolic = analyze(Kc, ordering_method="nesdis", mode=_analysis_mode(Kc.shape[0]))
         return _cholmod_factor(Kc, symbolic, lower, free, pattern=pattern)
     lu = splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
               options={"SymmetricMode": True})
@@ -183,7 +198,8 @@ def factorize_elements(Ke: np.ndarray, corners: np.ndarray, free_nodes: np.ndarr
     if pattern is None:
         pattern = lower_pattern(corners, position)
     Kc = lower_matrix(pattern, Ke)
-    symbolic = previous.symbolic if pattern is old else analyze(Kc, ordering_method="natural")
+    symbolic = previous.symbolic if pattern is old else analyze(Kc, ordering_method="natural",
+                                                                  mode=_analysis_mode(Kc.shape[0]))
     order = np.empty(pattern.n_free // 2, dtype=np.int64)
     order[position[free_nodes]] = np.flatnonzero(free_nodes)
     factor = _cholmod_factor(Kc, symbolic, True, np.repeat(free_nodes, 2), lower=pattern, order=order,

@@ -50,3 +50,17 @@ def test_missing_or_broken_exr_is_an_exr_error(tmp_path):
     (tmp_path / "bad.exr").write_bytes(b"garbage")
     with pytest.raises(ExrError, match="cannot read EXR"):
         read_exr(tmp_path / "bad.exr")
+
+
+def test_record_json_is_the_same_data_one_line_per_crack():
+    import json
+
+    from pipeline.fileio import record_json
+
+    record = {"step": 3, "cracks": [{"id": 0, "sides": [[1, 2], [3, 4]]}, {"id": 1, "sides": []}],
+              "sheet": [0.297, 0.21], "empty": []}
+    text = record_json(record).decode()
+    assert json.loads(text) == record
+    # braces, one line per key, and the two cracks and the closing bracket of their list
+    assert text.endswith("}\n") and len(text.splitlines()) == 2 + len(record) + 3
+    assert record_json(record) == record_json(dict(reversed(list(record.items()))))  # sorted keys

@@ -95,11 +95,14 @@ def test_bench_quick_mode_writes_its_results(tmp_path, monkeypatch):
     assert "| 64 |" in md and "Texture" in md and "Render" in md
 
 
-def test_indefinite_matrix_falls_back_to_pivoted_lu():
+@pytest.mark.parametrize("simplicial", [True, False])  # a simplicial LDLᵀ, or CHOLMOD's choice (supernodal LLᵀ)
+def test_indefinite_matrix_falls_back_to_pivoted_lu(simplicial, monkeypatch):
     if not solver.cholmod_available():
         pytest.skip("scikit-sparse is not installed (make setup installs it)")
     import scipy.sparse as sp
 
+    if not simplicial:
+        monkeypatch.setattr(solver, "SIMPLICIAL_BELOW", 0)
     mesh = jittered_mesh(0.3, 0.2, 40, 0.3, np.random.default_rng(1))  # large enough for supernodal LLᵀ
     K, f, prescribed = _problem(mesh)
     shift = 0.5 * np.median(K.diagonal())
