@@ -78,14 +78,32 @@ def grow(cracks: tuple[Crack, ...], mesh: Mesh, cuts: tuple[Cut, ...], step: int
     return cracks + (Crack(id=new_id, birth_step=step, groups=groups, s=s),), new_id
 
 
-def sides(crack: Crack, mesh: Mesh) -> CrackSides:
-    """Left and right vertex copies along the crack, from the mesh's directed half-edges."""
+@dataclass(frozen=True, eq=False)
+class EdgeIndex:
+    """The mesh's directed half-edges sorted by their (origin group, origin group) key, to look up
+    the vertex copies along any crack: (3m, 2) half-edges, their sort order and sorted keys."""
+
+    half_edges: np.ndarray
+    order: np.ndarray
+    sorted_keys: np.ndarray
+    groups: int
+
+
+def edge_index(mesh: Mesh) -> EdgeIndex:
+    """Build the half-edge lookup of `mesh` (one sort, shared by all cracks of a step)."""
     he, _ = half_edges(mesh.tris)
     o = mesh.origin
     n = int(o.max()) + 1
     keys = o[he[:, 0]] * n + o[he[:, 1]]
     order = np.argsort(keys, kind="stable")
-    sorted_keys = keys[order]
+    return EdgeIndex(half_edges=he, order=order, sorted_keys=keys[order], groups=n)
+
+
+def sides(crack: Crack, mesh: Mesh, index: EdgeIndex | None = None) -> CrackSides:
+    """Left and right vertex copies along the crack, from the mesh's directed half-edges;
+    index: `edge_index(mesh)` when the caller has it already."""
+    ix = edge_index(mesh) if index is None else index
+    he, order, sorted_keys, n = ix.half_edges, ix.order, ix.sorted_keys, ix.groups
     g = np.asarray(crack.groups, dtype=np.int64)
 
     def lookup(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -102,9 +120,9 @@ def sides(crack: Crack, mesh: Mesh) -> CrackSides:
     return CrackSides(left=left, right=right, left_edges=fwd.copy(), right_edges=bwd[:, ::-1].copy())
 
 
-def crack_record(crack: Crack, mesh: Mesh) -> dict:
-    """The crack as written to step_NNNN.cracks.json (see DESIGN.md)."""
-    sd = sides(crack, mesh)
+def crack_record(crack: Crack, mesh: Mesh, index: EdgeIndex | None = None) -> dict:
+    """The crack as written to step_NNNN.cracks.json (see DESIGN.md); index: `edge_index(mesh)`."""
+    sd = sides(crack, mesh, index)
     tips = sd.tips()
     return {
         "id": crack.id,

@@ -14,11 +14,12 @@ import numpy as np
 def _outer_components(x: np.ndarray, y: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The three distinct entries (xx, xy, yy) of m(a) = a aᵀ / |a| for vectors a = (x, y) given by
     their (k,) components: (3, k), into `out` if given."""
-    norm = np.hypot(x, y)
-    inv = np.divide(1.0, norm, out=np.zeros_like(norm), where=norm > 0.0)
+    xx, yy = x * x, y * y
+    r2 = xx + yy
+    # sqrt of the squares: np.hypot's overflow care costs 3x here, and forces are far from overflow
+    inv = np.divide(1.0, np.sqrt(r2), out=np.zeros_like(r2), where=r2 > 0.0)
     out = np.empty((3,) + np.shape(x)) if out is None else out
-    xi = x * inv
-    out[0], out[1], out[2] = xi * x, xi * y, y * inv * y
+    out[0], out[1], out[2] = xx * inv, x * y * inv, yy * inv
     return out
 
 
@@ -39,7 +40,8 @@ def _eigen_components(a: np.ndarray, b: np.ndarray, c: np.ndarray
     """Eigenvalues λ₁ ≤ λ₂ of symmetric [[a, b], [b, c]] and the entries (xx, xy, yy) of the
     projector P₂ = n₂n₂ᵀ onto λ₂'s eigenvector (I/2 where λ₁ = λ₂), all (k,)."""
     mean = 0.5 * (a + c)
-    radius = np.hypot(0.5 * (a - c), b)
+    h = 0.5 * (a - c)
+    radius = np.sqrt(h * h + b * b)
     lam1 = mean - radius
     round_ = radius > 0.0
     inv = np.divide(0.5, radius, out=np.zeros_like(radius), where=round_)
@@ -134,7 +136,7 @@ def principal_max(tensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # The eigenvector is the larger column of its projector, normalized (sign: first nonzero ≥ 0).
     first = np.abs(pxx) >= np.abs(pyy)
     cx, cy = np.where(first, pxx, pxy), np.where(first, pxy, pyy)
-    norm = np.hypot(cx, cy)
+    norm = np.sqrt(cx * cx + cy * cy)
     return lam2, np.stack([cx / norm, cy / norm], axis=-1)
 
 

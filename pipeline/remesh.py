@@ -14,6 +14,7 @@ triangles at the end, so existing vertex indices stay valid.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +67,8 @@ class _Editor:
         ring = np.zeros(mesh.n_nodes, dtype=bool)
         ring[mesh.tris[np.flatnonzero(flat == node) // 3].ravel()] = True
         self.local = np.unique(np.flatnonzero(ring[flat]) // 3)  # global ids of the edited triangles
-        self.tris = mesh.tris[self.local].copy()
+        # a few dozen triangles: Python lists beat numpy's per-call overhead here
+        self.tris: list[list[int]] = mesh.tris[self.local].tolist()
         if bounds is None:
             bounds = (np.array([mesh.rest[:, 0].min(), mesh.rest[:, 1].min()]),
                       np.array([mesh.rest[:, 0].max(), mesh.rest[:, 1].max()]))
@@ -98,21 +100,21 @@ class _Editor:
         return v
 
     # topology ------------------------------------------------------------------------------------
-    def star(self, v: int) -> np.ndarray:
-        return np.flatnonzero((self.tris == v).any(axis=1))
+    def star(self, v: int) -> list[int]:
+        return [t for t, tri in enumerate(self.tris) if v in tri]
 
     def rotated(self, t: int, v: int) -> tuple[int, int, int]:
         """Triangle t as (v, a, b), counter-clockwise."""
         tri = self.tris[t]
-        k = int(np.flatnonzero(tri == v)[0])
-        return int(tri[k]), int(tri[(k + 1) % 3]), int(tri[(k + 2) % 3])
+        k = tri.index(v)
+        return tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
 
     def triangle_with_half_edge(self, a: int, b: int) -> int | None:
         """The (local) triangle holding directed edge a→b, or None."""
-        t = self.tris
-        hit = ((t[:, 0] == a) & (t[:, 1] == b)) | ((t[:, 1] == a) & (t[:, 2] == b)) | ((t[:, 2] == a) & (t[:, 0] == b))
-        idx = np.flatnonzero(hit)
-        return int(idx[0]) if len(idx) else None
+        for t, (x, y, z) in enumerate(self.tris):
+            if (x == a and y == b) or (y == a and z == b) or (z == a and x == b):
+                return t
+        return None
 
     def is_boundary_edge(self, a: int, b: int) -> bool:
         return self.triangle_with_half_edge(a, b) is None or self.triangle_with_half_edge(b, a) is None
@@ -129,10 +131,10 @@ class _Editor:
         return True
 
     def replace_tri(self, t: int, tri: tuple[int, int, int]) -> None:
-        self.tris[t] = tri
+        self.tris[t] = list(tri)
 
     def append_tri(self, tri: tuple[int, int, int]) -> None:
-        self.tris = np.concatenate([self.tris, np.array([tri], dtype=np.int64)])
+        self.tris.append(list(tri))
 
     def split_edge(self, a: int, b: int, w: float) -> int:
         """Insert a vertex on edge (a, b) at parameter w, splitting both triangles that hold it."""
@@ -179,15 +181,17 @@ class _Editor:
         for fan in fans[1:]:
             copy = self.add_vertex(v, v, 0.0, same_origin=True)
             for t in fan:
-                self.tris[t] = np.where(self.tris[t] == v, copy, self.tris[t])
+                self.tris[t] = [copy if x == v else x for x in self.tris[t]]
         return len(fans) > 1
 
     def result(self) -> tuple[Mesh, np.ndarray, np.ndarray, np.ndarray]:
         m = self.mesh
         k = len(self.local)
-        tris = m.tris.copy()
-        tris[self.local] = self.tris[:k]
-        tris = np.concatenate([tris, self.tris[k:]])
+        local = np.array(self.tris, dtype=np.int64).reshape(-1, 3)
+        tris = np.empty((m.n_tris + len(local) - k, 3), dtype=np.int64)
+        tris[:m.n_tris] = m.tris
+        tris[self.local] = local[:k]
+        tris[m.n_tris:] = local[k:]
         if self.new_pos:
             rest = np.concatenate([m.rest, np.array(self.new_rest)])
             pos = np.concatenate([m.pos, np.array(self.new_pos)])
@@ -215,28 +219,34 @@ def _boundary_rays(ed: _Editor, v: int, star: np.ndarray) -> list[tuple[int, int
     return rays
 
 
-def _sector(ed: _Editor, v: int, star: np.ndarray, d: np.ndarray) -> tuple[int, int, int] | None:
+def _unit_from(ed: _Editor, v: int, w: int) -> tuple[float, float]:
+    """Unit vector from vertex v to w (current positions), as plain floats."""
+    pv, pw = ed.P(v), ed.P(w)
+    x, y = float(pw[0] - pv[0]), float(pw[1] - pv[1])
+    r = math.hypot(x, y)
+    return x / r, y / r
+
+
+def _sector(ed: _Editor, v: int, star: list[int], d: np.ndarray) -> tuple[int, int, int] | None:
     """The star triangle (t, a, b) whose angle at v contains direction d, or None."""
-    pv = ed.P(v)
-    best, best_score = None, -np.inf
+    dx, dy = float(d[0]), float(d[1])
+    best, best_score = None, -math.inf
     for t in star:
         _, a, b = ed.rotated(int(t), v)
-        ea, eb = ed.P(a) - pv, ed.P(b) - pv
-        ea, eb = ea / np.linalg.norm(ea), eb / np.linalg.norm(eb)
-        score = min(_cross(ea, d), _cross(d, eb))
-        if _cross(ea, eb) > 0 and score > best_score:
+        (ax, ay), (bx, by) = _unit_from(ed, v, a), _unit_from(ed, v, b)
+        score = min(ax * dy - ay * dx, dx * by - dy * bx)
+        if ax * by - ay * bx > 0 and score > best_score:
             best, best_score = (int(t), a, b), score
     return best if best_score >= -1e-12 else None
 
 
 def _angle_margin(ed: _Editor, v: int, d: np.ndarray, rays: list[tuple[int, int]]) -> float:
-    pv = ed.P(v)
+    dx, dy = float(d[0]), float(d[1])
     margins = []
     for w, _ in rays:
-        e = ed.P(w) - pv
-        e = e / np.linalg.norm(e)
-        margins.append(np.arccos(np.clip(float(e @ d), -1.0, 1.0)))
-    return min(margins) if margins else np.pi
+        ex, ey = _unit_from(ed, v, w)
+        margins.append(math.acos(min(1.0, max(-1.0, ex * dx + ey * dy))))
+    return min(margins) if margins else math.pi
 
 
 def _half_lines(ed: _Editor, v: int, d: np.ndarray) -> list[np.ndarray]:

@@ -321,12 +321,13 @@ def step_files(scene: Scene, state: State, report: StepReport) -> dict[str, byte
         "u": uv[:, 0].astype(np.float32), "v": uv[:, 1].astype(np.float32),
         "zeta_max": report.zeta_max.astype(np.float32), "sigma_max": report.sigma_max.astype(np.float32),
     }
+    index = crk.edge_index(mesh) if state.cracks else None
     record = {
         "step": report.step,
         "scene_digest": scene.digest,
         "sheet": [scene.sheet.width, scene.sheet.height],
         "n_vertices": mesh.n_nodes,
-        "cracks": [crk.crack_record(c, mesh) for c in state.cracks],
+        "cracks": [crk.crack_record(c, mesh, index) for c in state.cracks],
     }
     name = step_name(report.step)
     return {f"{name}.ply": ply_bytes(fields, mesh.tris),
