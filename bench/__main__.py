@@ -60,7 +60,7 @@ def time_simulation(resolution: int, steps: int, repeats: int) -> dict:
             t2 = time.perf_counter()
             rows.append({**report.seconds, "write": t2 - t1, "total": t2 - t0, "broke": report.broken is not None})
         per_run.append(rows)
-    phases = ["solve", "tensor", "remesh", "write", "total"]
+    phases = ["solve", "tensor", "remesh", "arrays", "write", "total"]
     med = {p: statistics.median(r[p] for rows in per_run for r in rows) for p in phases}
     # spread: the slowest and fastest run's median step when repeated, else the step times themselves
     totals = ([statistics.median(r["total"] for r in rows) for rows in per_run] if repeats > 1
@@ -147,8 +147,8 @@ def markdown(results: dict) -> str:
              f"Machine: {results['machine']['cpus']} CPUs, {results['machine']['platform']}, numpy "
              f"{results['machine']['numpy']}, BLAS {results['machine']['blas']}", "",
              "## Simulation, per step (median; every step breaks a node)", "",
-             "| triangles | nodes | solve ms | tensor ms | remesh ms | write ms | step ms (spread) | paper s (row) | speed-up |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "| triangles | nodes | solve ms | tensor ms | remesh ms | arrays ms | write ms | step ms (spread) | paper s (row) | speed-up |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in results["simulation"]["rows"]:
         s = r["seconds"]
         paper = r.get("paper_seconds")
@@ -156,7 +156,7 @@ def markdown(results: dict) -> str:
         paper_cell = "–" if paper is None else (
             f"{paper} ({r['paper_triangles']} el., {r['paper_nodes']} nodes; same {r['matched_by']})")
         lines.append(f"| {r['triangles']} | {r['nodes']} | {1e3 * s['solve']:.2f} | {1e3 * s['tensor']:.2f} | "
-                     f"{1e3 * s['remesh']:.2f} | {1e3 * s['write']:.2f} | {1e3 * s['total']:.2f} "
+                     f"{1e3 * s['remesh']:.2f} | {1e3 * s['arrays']:.2f} | {1e3 * s['write']:.2f} | {1e3 * s['total']:.2f} "
                      f"({1e3 * r['spread'][0]:.2f}–{1e3 * r['spread'][1]:.2f}) | "
                      f"{paper_cell} | "
                      f"{speedup} |")

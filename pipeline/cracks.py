@@ -45,7 +45,8 @@ class CrackSides:
 
 
 def _rest_distance(mesh: Mesh, g0: int, g1: int) -> float:
-    return float(np.linalg.norm(mesh.rest[g1] - mesh.rest[g0]))
+    d = mesh.rest_of(g1) - mesh.rest_of(g0)
+    return float(np.hypot(d[0], d[1]))
 
 
 def grow(cracks: tuple[Crack, ...], mesh: Mesh, cuts: tuple[Cut, ...], step: int
@@ -53,14 +54,12 @@ def grow(cracks: tuple[Crack, ...], mesh: Mesh, cuts: tuple[Cut, ...], step: int
     """Record the cuts of one break. A cut that starts at a crack tip extends that crack; two cuts
     from one node start a crack through it; one cut from a boundary node starts a crack there.
     Returns the new crack tuple and the id of the crack that grew or was born."""
-    o = mesh.origin
-    start = int(o[cuts[0].start])
-    counts = np.bincount(o, minlength=o.max() + 1)
+    start = mesh.origin_of(cuts[0].start)
     for c in cracks:
         for at_end, g in ((False, c.groups[0]), (True, c.groups[-1])):
-            if g == start and counts[g] == 2 and len(cuts) == 1:
+            if g == start and len(cuts) == 1 and mesh.group_size(g) == 2:
                 # The node was a one-vertex tip before the break: the cut continues the crack.
-                g_new = int(o[cuts[0].end])
+                g_new = mesh.origin_of(cuts[0].end)
                 ds = _rest_distance(mesh, g, g_new)
                 if at_end:
                     grown = replace(c, groups=c.groups + (g_new,), s=c.s + (c.s[-1] + ds,))
@@ -68,7 +67,7 @@ def grow(cracks: tuple[Crack, ...], mesh: Mesh, cuts: tuple[Cut, ...], step: int
                     grown = replace(c, groups=(g_new,) + c.groups, s=(c.s[0] - ds,) + c.s)
                 return tuple(grown if x is c else x for x in cracks), c.id
     new_id = max((c.id for c in cracks), default=-1) + 1
-    ends = [int(o[cut.end]) for cut in cuts]
+    ends = [mesh.origin_of(cut.end) for cut in cuts]
     if len(ends) == 2:
         groups = (ends[0], start, ends[1])
         s = (-_rest_distance(mesh, start, ends[0]), 0.0, _rest_distance(mesh, start, ends[1]))

@@ -6,40 +6,169 @@ position and the `origin` group of the node they were copied from. Operations re
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-
 import numpy as np
 from scipy.spatial import Delaunay
 
+from .rows import Rows
 from .tolerances import TOL
 
 
-@dataclass(frozen=True, eq=False)
 class Mesh:
-    """A 2D triangle mesh.
+    """A 2D triangle mesh (immutable: operations return new meshes).
 
     rest:   (n, 2) float64, rest positions (m).
     pos:    (n, 2) float64, current positions (m).
     tris:   (m, 3) int64, counter-clockwise vertex indices.
     origin: (n,) int64, rest-point group: copies of a duplicated node share the group of the original.
+
+    The arrays are kept as persistent `Rows` (pipeline.rows): a local edit (`edited`) copies what it
+    changes, not the sheet, and the attributes above assemble read-only arrays once per mesh. The
+    vertex → triangle incidence and the size of every origin group, which a break needs locally,
+    are built once (vectorized) and then carried through the edits.
     """
 
-    rest: np.ndarray
-    pos: np.ndarray
-    tris: np.ndarray
-    origin: np.ndarray
+    __slots__ = ("_rest", "_pos", "_tris", "_origin", "_topology")
+
+    def __init__(self, rest, pos, tris, origin, topology: "Topology | None" = None):
+        for name, value in (("_rest", rest), ("_pos", pos), ("_tris", tris), ("_origin", origin)):
+            object.__setattr__(self, name, Rows.of(value))
+        object.__setattr__(self, "_topology", topology)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"Mesh is immutable (cannot set {name!r}); use with_() or edited()")
+
+    rest = property(lambda self: self._rest.array(), doc="(n, 2) rest positions (m)")
+    pos = property(lambda self: self._pos.array(), doc="(n, 2) current positions (m)")
+    tris = property(lambda self: self._tris.array(), doc="(m, 3) counter-clockwise vertex indices")
+    origin = property(lambda self: self._origin.array(), doc="(n,) rest-point group of every vertex")
 
     @property
     def n_nodes(self) -> int:
-        return int(self.rest.shape[0])
+        return len(self._rest)
 
     @property
     def n_tris(self) -> int:
-        return int(self.tris.shape[0])
+        return len(self._tris)
 
     def with_(self, **changes) -> "Mesh":
-        """A copy with some arrays replaced."""
-        return replace(self, **changes)
+        """A copy with some arrays replaced (rest, pos, tris, origin); the topology is kept when
+        neither tris nor origin change."""
+        keep = self._topology if not ({"tris", "origin"} & set(changes)) else None
+        parts = {"rest": self._rest, "pos": self._pos, "tris": self._tris, "origin": self._origin, **changes}
+        return Mesh(parts["rest"], parts["pos"], parts["tris"], parts["origin"], keep)
+
+    def assembled(self) -> "Mesh":
+        """This mesh, with its arrays assembled (so that the cost is paid here, not at first use)."""
+        for part in (self._rest, self._pos, self._tris, self._origin):
+            part.array()
+        return self
+
+    # local access, for remeshing ------------------------------------------------------------------
+    def rest_of(self, v: int) -> np.ndarray:
+        return self._rest.row(v)
+
+    def pos_of(self, v: int) -> np.ndarray:
+        return self._pos.row(v)
+
+    def origin_of(self, v: int) -> int:
+        return int(self._origin.row(v))
+
+    def triangle(self, t: int) -> np.ndarray:
+        return self._tris.row(t)
+
+    def topology(self) -> "Topology":
+        """Vertex → triangle incidence and origin group sizes (built on first use)."""
+        if self._topology is None:
+            object.__setattr__(self, "_topology", Topology.build(self.tris, self.origin, self.n_nodes))
+        return self._topology
+
+    def triangles_at(self, v: int) -> list[int]:
+        """The triangles holding vertex v, in increasing order."""
+        return self.topology().triangles_at(v)
+
+    def group_size(self, g: int) -> int:
+        """How many vertices have origin group g."""
+        return int(self.topology().group_size.row(g))
+
+    def edited(self, tri_rows: np.ndarray, new_tris: np.ndarray, added_tris: np.ndarray, added_rest: np.ndarray,
+               added_pos: np.ndarray, added_origin: np.ndarray) -> "Mesh":
+        """The mesh with triangles `tri_rows` (k,) replaced by (k, 3) `new_tris`, (a, 3) `added_tris`
+        appended, and vertices appended with their rest and current positions and origin groups;
+        costs what it changes (plus the topology update)."""
+        tris = self._tris.with_rows(tri_rows, new_tris).appended(added_tris)
+        topology = None
+        if self._topology is not None:
+            old = self._tris.take(tri_rows)
+            topology = self._topology.edited(tri_rows, old, np.asarray(new_tris).reshape(-1, 3),
+                                             np.arange(self.n_tris, len(tris)), np.asarray(added_tris).reshape(-1, 3),
+                                             self.n_nodes, np.asarray(added_origin, dtype=np.int64))
+        return Mesh(self._rest.appended(added_rest), self._pos.appended(added_pos), tris,
+                    self._origin.appended(np.asarray(added_origin, dtype=np.int64)), topology)
+
+
+class Topology:
+    """Incidence of a mesh: `incident` (n, K) triangle indices per vertex (−1 padded, any order) and
+    `group_size` (n,) vertices per origin group, both persistent `Rows`."""
+
+    __slots__ = ("incident", "group_size", "width")
+
+    def __init__(self, incident: Rows, group_size: Rows, width: int):
+        self.incident, self.group_size, self.width = incident, group_size, width
+
+    @classmethod
+    def build(cls, tris: np.ndarray, origin: np.ndarray, n_nodes: int, width: int = 0) -> "Topology":
+        flat = tris.ravel()
+        count = np.bincount(flat, minlength=n_nodes)
+        K = max(width, 12, int(count.max(initial=0)) + 4)  # spare slots for the valence a break adds
+        order = np.argsort(flat, kind="stable")
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        slot = np.arange(len(flat)) - start[flat[order]]
+        table = np.full((n_nodes, K), -1, dtype=np.int64)
+        table[flat[order], slot] = order // 3
+        return cls(Rows.of(table), Rows.of(np.bincount(origin, minlength=n_nodes).astype(np.int64)), K)
+
+    def triangles_at(self, v: int) -> list[int]:
+        row = self.incident.row(v)
+        return sorted(int(t) for t in row[row >= 0])
+
+    def edited(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray, added_rows: np.ndarray,
+               added: np.ndarray, n_old: int, added_origin: np.ndarray) -> "Topology | None":
+        """The topology after `Mesh.edited`: triangles `rows` changed from `old` to `new` corners,
+        `added_rows` appended with corners `added`, vertices n_old… appended with `added_origin`;
+        None when a vertex outgrew its K slots (the mesh then rebuilds its topology when asked)."""
+        lists: dict[int, list[int]] = {}
+        n_new = n_old + len(added_origin)
+
+        def entry(v: int) -> list[int]:
+            if v not in lists:
+                lists[v] = [int(t) for t in self.incident.row(v) if t >= 0] if v < n_old else []
+            return lists[v]
+
+        for t, before, after in zip(rows.tolist(), old.tolist(), new.tolist()):  # the edit's few triangles
+            for v in set(before) - set(after):
+                entry(v).remove(t)
+            for v in set(after) - set(before):
+                entry(v).append(t)
+        for t, corners in zip(added_rows.tolist(), added.tolist()):
+            for v in corners:
+                entry(v).append(t)
+        K = self.width
+        if max((len(x) for x in lists.values()), default=0) > K:
+            return None
+        old_v = sorted(v for v in lists if v < n_old)
+        table = np.full((len(old_v), K), -1, dtype=np.int64)
+        for i, v in enumerate(old_v):
+            table[i, :len(lists[v])] = lists[v]
+        new_rows = np.full((n_new - n_old, K), -1, dtype=np.int64)
+        for v in range(n_old, n_new):
+            ts = lists.get(v, [])
+            new_rows[v - n_old, :len(ts)] = ts
+        incident = self.incident.with_rows(old_v, table).appended(new_rows)
+        # group sizes: a copy joins its original's group, any other new vertex starts its own
+        size = self.group_size.appended(np.zeros(n_new - n_old, dtype=np.int64))
+        groups, counts = np.unique(added_origin, return_counts=True)
+        size = size.with_rows(groups, size.take(groups) + counts)
+        return Topology(incident, size, K)
 
 
 def make_mesh(points: np.ndarray, tris: np.ndarray) -> Mesh:

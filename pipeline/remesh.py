@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .mesh import Mesh
+from .rows import Rows
 from .tolerances import TOL
 
 
@@ -63,12 +64,10 @@ class _Editor:
         self.new_pos: list[np.ndarray] = []
         self.new_origin: list[int] = []
         self.parents: list[tuple[int, int, float]] = []
-        flat = mesh.tris.ravel()
-        ring = np.zeros(mesh.n_nodes, dtype=bool)
-        ring[mesh.tris[np.flatnonzero(flat == node) // 3].ravel()] = True
-        self.local = np.unique(np.flatnonzero(ring[flat]) // 3)  # global ids of the edited triangles
+        ring = {v for t in mesh.triangles_at(node) for v in mesh.triangle(t).tolist()}
+        self.local = sorted({t for v in ring for t in mesh.triangles_at(v)})  # the edited triangles
         # a few dozen triangles: Python lists beat numpy's per-call overhead here
-        self.tris: list[list[int]] = mesh.tris[self.local].tolist()
+        self.tris: list[list[int]] = [mesh.triangle(t).tolist() for t in self.local]
         if bounds is None:
             bounds = (np.array([mesh.rest[:, 0].min(), mesh.rest[:, 1].min()]),
                       np.array([mesh.rest[:, 0].max(), mesh.rest[:, 1].max()]))
@@ -77,13 +76,13 @@ class _Editor:
 
     # vertex data -------------------------------------------------------------------------------
     def P(self, v: int) -> np.ndarray:
-        return self.mesh.pos[v] if v < self.n0 else self.new_pos[v - self.n0]
+        return self.mesh.pos_of(v) if v < self.n0 else self.new_pos[v - self.n0]
 
     def R(self, v: int) -> np.ndarray:
-        return self.mesh.rest[v] if v < self.n0 else self.new_rest[v - self.n0]
+        return self.mesh.rest_of(v) if v < self.n0 else self.new_rest[v - self.n0]
 
     def origin(self, v: int) -> int:
-        return int(self.mesh.origin[v]) if v < self.n0 else self.new_origin[v - self.n0]
+        return self.mesh.origin_of(v) if v < self.n0 else self.new_origin[v - self.n0]
 
     def add_vertex(self, a: int, b: int, w: float, same_origin: bool) -> int:
         if w == 0.0:  # exact copies keep bit-identical coordinates
@@ -185,20 +184,11 @@ class _Editor:
         return len(fans) > 1
 
     def result(self) -> tuple[Mesh, np.ndarray, np.ndarray, np.ndarray]:
-        m = self.mesh
         k = len(self.local)
         local = np.array(self.tris, dtype=np.int64).reshape(-1, 3)
-        tris = np.empty((m.n_tris + len(local) - k, 3), dtype=np.int64)
-        tris[:m.n_tris] = m.tris
-        tris[self.local] = local[:k]
-        tris[m.n_tris:] = local[k:]
-        if self.new_pos:
-            rest = np.concatenate([m.rest, np.array(self.new_rest)])
-            pos = np.concatenate([m.pos, np.array(self.new_pos)])
-            origin = np.concatenate([m.origin, np.array(self.new_origin, dtype=np.int64)])
-        else:
-            rest, pos, origin = m.rest, m.pos, m.origin
-        mesh = Mesh(rest=rest, pos=pos, tris=tris, origin=origin)
+        mesh = self.mesh.edited(np.array(self.local, dtype=np.int64), local[:k], local[k:],
+                                np.array(self.new_rest).reshape(-1, 2), np.array(self.new_pos).reshape(-1, 2),
+                                np.array(self.new_origin, dtype=np.int64))
         if self.parents:
             pa, pb, w = (np.array(c) for c in zip(*self.parents))
         else:
@@ -326,26 +316,41 @@ def break_node(mesh: Mesh, node: int, direction: np.ndarray,
     return BreakResult(mesh=m, cuts=cuts, parent_a=pa, parent_b=pb, weight=w)
 
 
-def extend_by_parents(values: np.ndarray, result: BreakResult) -> np.ndarray:
+def _child_values(values, result: BreakResult, n: int, combine) -> list:
+    """Values of the appended vertices, each from its two parents (which may be new themselves)."""
+    new: list = []
+
+    def value(i: int):
+        return new[i - n] if i >= n else (values.row(i) if isinstance(values, Rows) else values[i])
+
+    for a, b, w in zip(result.parent_a.tolist(), result.parent_b.tolist(), result.weight.tolist()):
+        new.append(combine(value(a), value(b), w))  # loops over the break's few new vertices
+    return new
+
+
+def extend_by_parents(values, result: BreakResult):
     """Per-vertex `values` (n_old, ...) extended to the vertices a break appended, each interpolated
-    from its parents in order (a parent may itself be new). Booleans take the AND of the parents."""
+    from its parents in order (a parent may itself be new). Booleans take the AND of the parents.
+    A `Rows` is extended in place of its copy (O(new vertices)); an array gives a new array."""
     n = len(values)
-    out = np.empty((n + len(result.weight),) + values.shape[1:], dtype=values.dtype)
+    if values.dtype == bool:
+        new = _child_values(values, result, n, lambda x, y, w: x & y)
+    else:
+        new = _child_values(values, result, n, lambda x, y, w: (1.0 - w) * x + w * y)
+    if isinstance(values, Rows):
+        return values.appended(np.array(new, dtype=values.dtype))
+    out = np.empty((n + len(new),) + values.shape[1:], dtype=values.dtype)
     out[:n] = values
-    for k, (a, b, w) in enumerate(zip(result.parent_a, result.parent_b, result.weight)):
-        if values.dtype == bool:
-            out[n + k] = out[a] & out[b]
-        else:
-            out[n + k] = (1.0 - w) * out[a] + w * out[b]
+    out[n:] = np.array(new, dtype=values.dtype).reshape((len(new),) + values.shape[1:])
     return out
 
 
-def extend_labels(labels: np.ndarray, result: BreakResult, none: int = -1) -> np.ndarray:
+def extend_labels(labels, result: BreakResult, none: int = -1):
     """Per-vertex integer `labels` (n_old,) extended to the appended vertices: a vertex whose two
-    parents carry the same label keeps it (a copy of a labelled node), any other gets `none`."""
+    parents carry the same label keeps it (a copy of a labelled node), any other gets `none`.
+    A `Rows` gives a `Rows`, an array an array."""
     n = len(labels)
-    out = np.empty(n + len(result.parent_a), dtype=labels.dtype)
-    out[:n] = labels
-    for k, (a, b) in enumerate(zip(result.parent_a, result.parent_b)):
-        out[n + k] = out[a] if out[a] == out[b] else none
-    return out
+    new = np.array(_child_values(labels, result, n, lambda x, y, w: x if x == y else none), dtype=labels.dtype)
+    if isinstance(labels, Rows):
+        return labels.appended(new)
+    return np.concatenate([labels, new])

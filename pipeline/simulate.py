@@ -36,6 +36,7 @@ from .material import fibre_direction, orthotropic_law, toughness_pair
 from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
 from .plyio import ply_bytes
 from .remesh import break_node, extend_by_parents, extend_labels
+from .rows import Rows, frozen
 from .scene import Scene
 from .solver import SolverCache, solve_elements
 from .tolerances import TOL
@@ -269,7 +270,7 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     zeta_principal = principal_max(zeta)
     zeta_max = zeta_principal[0]
     sigma_max = nodal_average(mesh.tris, sigma_eigen[1], area, n)
-    moved = mesh.with_(pos=cur)
+    moved = mesh.with_(pos=frozen(cur))  # hands the fresh positions over without a copy
     if is_paper_fracture(scene):
         brk = select_break(zeta, mat.toughness, principal=zeta_principal)
         candidates = () if brk is None else (brk,)
@@ -278,7 +279,11 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         candidates = select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
                                    TOL.break_separation * h, scene.simulation.max_breaks_per_step)
     t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows
-    fixed, grip, cracks = state.fixed, state.grip, state.cracks
+    # Per-vertex arrays as persistent Rows while breaking: each break appends its few new vertices.
+    zeta_max, sigma_max = Rows.of(frozen(zeta_max)), Rows.of(frozen(sigma_max))
+    fixed, cracks = Rows.of(state.fixed), state.cracks
+    grip = None if state.grip is None else Rows.of(state.grip)
+    held = None if held is None else Rows.of(held)
     done, ids = [], []
     for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
         result = break_node(moved, brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
@@ -297,13 +302,20 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         done.append(brk)
         ids.append(crack_id)
     t3 = time.perf_counter()
+    # The arrays of the new sheet, assembled once for the next step and the step file (remeshing
+    # itself only edited what it changed): timed apart, as "arrays".
+    zeta_max, sigma_max, fixed = zeta_max.array(), sigma_max.array(), fixed.array()
+    grip = None if grip is None else grip.array()
+    held = None if held is None else held.array()
+    moved = moved.assembled()
+    t4 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
                       held=held, held_pieces=n_held, solver_cache=cache, grip=grip,
                       force_load=state.force_load)
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=done[0] if done else None,
                         crack_id=ids[0] if ids else None, breaks=tuple(done), crack_ids=tuple(ids),
                         held_pieces=n_held, ignored_forces=int((~active).sum()),
-                        seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2})
+                        seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3})
     return new_state, report
 
 

@@ -88,7 +88,7 @@ def test_bench_quick_mode_writes_its_results(tmp_path, monkeypatch):
     rows = results["simulation"]["rows"]
     assert [r["triangles"] for r in rows] == [64, 144]
     for r in rows:
-        assert set(r["seconds"]) == {"solve", "tensor", "remesh", "write", "total"}
+        assert set(r["seconds"]) == {"solve", "tensor", "remesh", "arrays", "write", "total"}
         assert r["paper_seconds"] > 0 and r["spread"][0] <= r["spread"][1]
     assert np.isfinite(results["simulation"]["growth_exponent"])
     md = (tmp_path / "results.md").read_text()
