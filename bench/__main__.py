@@ -190,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="reduced set (also QUICK=1)")
     p.add_argument("--out", type=Path, default=ROOT / "build" / "bench")
     args = p.parse_args(argv)
+    from pipeline.heap import keep_freed_blocks
+
+    results_heap = keep_freed_blocks()  # as `python -m pipeline simulate` does
     quick = args.quick
     repeats, steps = (2, 5) if quick else (5, 10)
     rows = []
@@ -201,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(r)
         print(f"simulation: {r['triangles']} triangles, {r['nodes']} nodes: {1e3 * r['seconds']['total']:.2f} ms/step",
               flush=True)
-    results = {"quick": quick, "machine": machine(),
+    results = {"quick": quick, "machine": {**machine(), "keep_freed_blocks": results_heap},
                "simulation": {"rows": rows, "growth_exponent": growth_exponent(rows)}}
     if not quick:
         big = []

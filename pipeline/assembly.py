@@ -233,13 +233,28 @@ def update_pattern(old: LowerPattern, corners: np.ndarray, position: np.ndarray)
     first_fresh = np.searchsorted(fcol, fcol)  # fresh keys are sorted: rank among a column's new rows
     brow[bptr[fcol] + count0[fcol] + np.arange(len(fresh)) - first_fresh] = frow
     bkeys = np.repeat(np.arange(f, dtype=np.int64), np.diff(bptr)) * KEY_BASE + brow
-    indptr, indices, start0 = _scalar_pattern(bptr, brow)
-    # Untouched entries move with their scalar column: by 4 Δbptr[p] (column 2p) plus 2 Δc_p (2p + 1).
-    old_start0 = 4 * old.node_indptr[:-1] - np.arange(f0)
-    shift0 = start0[:f0] - old_start0
-    shift = np.zeros(2 * f0 + 1, dtype=old.slot.dtype)  # the last entry: prescribed entries stay 0
+    # The scalar pattern: old entries keep their rows and move with their column, by 4 Δbptr[p]
+    # (column 2p) plus 2 Δc_p (column 2p + 1); the fresh block entries fill the new places.
+    count = count0 + added
+    start0 = 4 * bptr[:-1] - np.arange(f, dtype=np.int64)
+    start1 = start0 + 2 * count
+    nnz = int(4 * bptr[-1] - f)
+    itype = np.int32 if nnz < 2**31 - 1 else np.int64
+    indptr = np.empty(2 * f + 1, dtype=itype)
+    indptr[0:-1:2], indptr[1:-1:2], indptr[-1] = start0, start1, nnz
+    shift0 = start0[:f0] - (4 * old.node_indptr[:-1] - np.arange(f0))
+    shift = np.zeros(2 * f0 + 1, dtype=np.int64)  # the last entry: prescribed entries stay 0
     shift[0:-1:2], shift[1:-1:2] = shift0, shift0 + 2 * added[:f0]
-    itype = indices.dtype
+    indices = np.empty(nnz, dtype=itype)
+    indices[np.arange(old.nnz) + np.repeat(shift[:-1], np.diff(old.indptr))] = old.indices
+    rank = count0[fcol] + np.arange(len(fresh)) - first_fresh
+    at0 = start0[fcol] + 2 * rank  # column 2p: rows 2q and 2q + 1
+    indices[at0], indices[at0 + 1] = 2 * frow, 2 * frow + 1
+    off = rank > 0  # column 2p + 1: rows 2q and 2q + 1 below its diagonal, or the diagonal itself
+    at1 = start1[fcol[off]] + 2 * rank[off] - 1
+    indices[at1], indices[at1 + 1] = 2 * frow[off], 2 * frow[off] + 1
+    indices[start1[fcol[~off]]] = 2 * frow[~off] + 1
+    shift = shift.astype(old.slot.dtype)
     slot = np.empty(k * len(old.local[0]), dtype=itype)
     column = np.empty_like(slot)
     P = len(old.local[0])

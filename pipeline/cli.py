@@ -16,8 +16,10 @@ def default_out(scene_name: str) -> Path:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    from .heap import keep_freed_blocks
     from .simulate import run
 
+    keep_freed_blocks()
     scene = load_scene(args.scene)
     run(scene, args.out or default_out(scene.name), log=lambda s: print(s, flush=True))
     return 0

@@ -159,3 +159,21 @@ def test_outputs_have_ordinary_file_permissions(default_run):
     (out, _), _ = default_run
     for p in (out / "sim").iterdir():
         assert p.stat().st_mode & 0o777 == FILE_MODE, p
+
+
+def test_keeping_freed_blocks_changes_no_result(tmp_path):
+    """The allocator tuning of `python -m pipeline simulate` (pipeline.heap) gives the same bytes."""
+    import subprocess
+    import sys
+
+    scene = tmp_path / "s.toml"
+    scene.write_text(MINIMAL_SCENE)
+    code = ("import sys; from pipeline.heap import keep_freed_blocks; from pipeline.scene import load_scene; "
+            "from pipeline.simulate import run; tune = sys.argv[1] == '1'; "
+            "assert keep_freed_blocks() if tune else True; run(load_scene(sys.argv[2]), sys.argv[3], log=lambda s: None)")
+    outs = []
+    for tune in ("0", "1"):
+        out = tmp_path / f"out{tune}"
+        subprocess.run([sys.executable, "-c", code, tune, str(scene), str(out)], check=True)
+        outs.append(sorted((p.name, p.read_bytes()) for p in (out / "sim").glob("step_*")))
+    assert outs[0] == outs[1] and len(outs[0]) > 2
