@@ -165,16 +165,20 @@ def node_positions(free_nodes: np.ndarray, previous: Factor | None) -> np.ndarra
     return position
 
 
+# Node orders: AMD below this many free nodes (1058 nodes: factor 0.94 ms against 1.05 ms with
+# nested dissection, less fill), METIS nested dissection above (100k nodes: 0.42 s against 0.58 s).
+AMD_BELOW = 5_000
+
+
 def _node_order(pattern: LowerPattern) -> np.ndarray:
-    """A nested-dissection order (CHOLMOD's, METIS) of the pattern's node graph, as positions."""
+    """A fill-reducing order of the pattern's node graph (CHOLMOD's AMD or METIS), as a permutation."""
     from sksparse.cholmod import analyze
 
     graph = pattern.node_graph()
     f = graph.shape[0]
     # analyze reads the pattern only; a dominant diagonal keeps the matrix formally definite
-    perm = analyze(graph + sp.identity(f, format="csc") * (1.0 + np.diff(graph.indptr).max()),
-                   ordering_method="nesdis").P()
-    return perm
+    return analyze(graph + sp.identity(f, format="csc") * (1.0 + np.diff(graph.indptr).max()),
+                   ordering_method="amd" if f < AMD_BELOW else "nesdis").P()
 
 
 def factorize_elements(Ke: np.ndarray, corners: np.ndarray, free_nodes: np.ndarray, previous: Factor | None
