@@ -3,11 +3,12 @@
 - "splu": SuperLU (scipy) every step, MMD(Aᵀ+A) ordering in symmetric mode. The reference.
 - "cholmod": Cholesky from SuiteSparse through scikit-sparse (built against Debian's
   `libsuitesparse-dev`, which `make setup` installs) on the lower triangle only. A step assembles
-  K's free block straight into CHOLMOD's input (pipeline.assembly: node-based pattern, cached
-  scatter map while the topology stays). The first factorization computes a nested-dissection
-  order of the nodes; later steps keep it (nodes that stay free keep their place, new nodes go
-  last, a fresh order after REORDER_FRACTION new nodes), so only a cheap "natural" analysis is
-  needed, and none while the pattern is unchanged. Falls back to "splu" when scikit-sparse is
+  K's free block straight into CHOLMOD's input (pipeline.assembly: node-based pattern, carried
+  across breaks by appending). The first factorization computes a fill-reducing order of the
+  nodes (AMD below AMD_BELOW nodes, METIS nested dissection above); later steps keep it (nodes
+  that stay free keep their place, new nodes go last, a fresh order after REORDER_FRACTION new
+  nodes), so only a cheap "natural" analysis is needed, and none while the pattern is unchanged.
+  Simplicial factors below SIMPLICIAL_BELOW dofs. Falls back to "splu" when scikit-sparse is
   missing or K is not positive definite.
 - "pcg": conjugate gradients warm-started from the previous step's displacement and preconditioned
   by the last factorization (of an earlier step's K, mapped onto the current dofs: vertex indices
@@ -16,7 +17,7 @@
   preconditioner. Measured here it needs 13–35 iterations after each break (every break changes K
   near the crack), which made it slower than refactorizing: kept as an option, not the default.
 - "auto": "cholmod" when scikit-sparse is installed, else "splu" (measured: CHOLMOD factorizes the
-  1058-node sheet in 1.8 ms against SuperLU's 2.9 ms, the 100k-node sheet in 0.65 s against 2.3 s).
+  1058-node sheet in 1.0 ms against SuperLU's 2.9 ms, the 100k-node sheet in 0.42 s against 2.3 s).
 
 All paths solve to the reference's accuracy: tests compare them with "splu" to 1e-8 relative.
 """
