@@ -45,9 +45,9 @@ def write_bytes(path: str | Path, data: bytes) -> None:
 
 
 def record_json(record: dict) -> bytes:
-    """A dict as stable JSON (sorted keys), one top-level key per line and one line per item of a
-    top-level list: readable and diffable, yet written by json's C encoder (an indented dump runs
-    its pure-Python one, which dominated writing a step with many cracks)."""
+    """A dict as stable JSON (sorted keys): one top-level key per line, and one line per record of a
+    top-level list of records (the cracks). Readable and diffable, yet written by json's C encoder
+    (an indented dump runs its pure-Python one, which dominated writing a step with many cracks)."""
     lines = []
     for key in sorted(record):
         value = record[key]

@@ -53,6 +53,9 @@ class Mesh:
     def with_(self, **changes) -> "Mesh":
         """A copy with some arrays replaced (rest, pos, tris, origin); the topology is kept when
         neither tris nor origin change."""
+        unknown = set(changes) - {"rest", "pos", "tris", "origin"}
+        if unknown:
+            raise TypeError(f"Mesh.with_: unknown array(s) {sorted(unknown)}")
         keep = self._topology if not ({"tris", "origin"} & set(changes)) else None
         parts = {"rest": self._rest, "pos": self._pos, "tris": self._tris, "origin": self._origin, **changes}
         return Mesh(parts["rest"], parts["pos"], parts["tris"], parts["origin"], keep)

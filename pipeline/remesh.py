@@ -52,9 +52,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> float:
 
 class _Editor:
     """Mutable working copy of the neighbourhood of one break: the triangles touching the broken
-    node's one-ring (the cut never reaches further), edited locally and merged back at the end, so
-    the cost of a break does not grow with the sheet. Vertex data is read from the mesh's arrays;
-    new vertices go into short lists."""
+    node's one-ring (the cut never reaches further, found through the mesh's vertex incidence),
+    edited locally and merged back with `Mesh.edited`, so the cost of a break does not grow with
+    the sheet. Vertex data is read row by row from the mesh; new vertices go into short lists."""
 
     def __init__(self, mesh: Mesh, node: int, bounds: tuple[np.ndarray, np.ndarray] | None = None):
         self.mesh = mesh
@@ -331,7 +331,8 @@ def _child_values(values, result: BreakResult, n: int, combine) -> list:
 def extend_by_parents(values, result: BreakResult):
     """Per-vertex `values` (n_old, ...) extended to the vertices a break appended, each interpolated
     from its parents in order (a parent may itself be new). Booleans take the AND of the parents.
-    A `Rows` is extended in place of its copy (O(new vertices)); an array gives a new array."""
+    A `Rows` gives a new `Rows` that shares the old rows (costs the new vertices only); an array
+    gives a new array."""
     n = len(values)
     if values.dtype == bool:
         new = _child_values(values, result, n, lambda x, y, w: x & y)

@@ -69,7 +69,7 @@ class State:
         if self.held is not None:
             return self
         held, count = held_nodes(self.mesh, self.anchored)
-        return replace(self, held=held, held_pieces=count)
+        return replace(self, held=frozen(held), held_pieces=count)
 
 
 @dataclass(frozen=True, eq=False)

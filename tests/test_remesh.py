@@ -151,3 +151,33 @@ def test_crack_meeting_another_crack_joins_it_at_a_vertex():
     assert_valid_after_break(r2.mesh, r3)
     assert any(c.end_split for c in r3.cuts)  # joined the first crack: its vertex was split too
     assert all(np.isin(r3.mesh.origin[[c.end for c in r3.cuts]], r3.mesh.origin[:r2.mesh.n_nodes]))
+
+
+def test_breaks_leave_the_earlier_mesh_and_its_incidence_unchanged():
+    """The persistent mesh: a break shares storage with the mesh it came from, which keeps its
+    arrays; the carried vertex incidence and group sizes equal a fresh build after every break."""
+    from pipeline.mesh import Topology, jittered_mesh
+
+    m0 = jittered_mesh(0.3, 0.2, 14, 0.3, np.random.default_rng(5))
+    before = [a.copy() for a in (m0.rest, m0.pos, m0.tris, m0.origin)]
+    m = m0
+    m.triangles_at(0)  # build the incidence once; the breaks carry it
+    for node in (60, 61, 62, 100):
+        r = break_node(m, node, np.array([0.3, 1.0]))
+        if r is None:
+            continue
+        m = r.mesh
+        fresh = Topology.build(m.tris, m.origin, m.n_nodes)
+        for v in range(m.n_nodes):
+            assert m.triangles_at(v) == fresh.triangles_at(v)
+        np.testing.assert_array_equal(m.topology().group_size.array(), fresh.group_size.array())
+        assert not mesh_problems(m)
+    assert m.n_nodes > m0.n_nodes
+    for a, b in zip(before, (m0.rest, m0.pos, m0.tris, m0.origin)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(AttributeError):
+        m0.tris = m.tris
+    with pytest.raises(ValueError):
+        m0.tris[0, 0] = 1  # the arrays are read-only
+    with pytest.raises(TypeError, match="unknown"):
+        m0.with_(position=m0.pos)
