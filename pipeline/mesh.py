@@ -228,11 +228,6 @@ def jittered_mesh(width: float, height: float, resolution: int, jitter: float,
     tris = tri.simplices.astype(np.int64)
     area = np.abs(signed_areas(points, tris))
     tris = tris[area > TOL.min_area_fraction * area.mean()]
-    # Qhull's order is arbitrary: sort the triangles row by row of grid cells (by centroid), so that
-    # neighbours are near in memory, as in grid_mesh (a break then edits a few chunks of rows).
-    c = points[tris].mean(axis=1) / h
-    cell = np.floor(c[:, 1]).clip(0, ny - 1) * nx + np.floor(c[:, 0]).clip(0, nx - 1)
-    tris = tris[np.lexsort((c[:, 0], cell))]
     return make_mesh(points, tris)
 
 
