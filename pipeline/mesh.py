@@ -61,10 +61,9 @@ class Mesh:
         return Mesh(parts["rest"], parts["pos"], parts["tris"], parts["origin"], keep)
 
     def assembled(self) -> "Mesh":
-        """This mesh, with its arrays assembled (so that the cost is paid here, not at first use)."""
-        for part in (self._rest, self._pos, self._tris, self._origin):
-            part.array()
-        return self
+        """This mesh with its arrays assembled (the cost paid here, not at first use) and made the
+        base of later edits."""
+        return Mesh(self.rest, self.pos, self.tris, self.origin, self._topology)
 
     # local access, for remeshing ------------------------------------------------------------------
     def rest_of(self, v: int) -> np.ndarray:

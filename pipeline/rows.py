@@ -6,15 +6,17 @@ base array plus the chunks of CHUNK_ROWS rows that edits replaced or appended si
 only the chunks it touches and shares everything else with the version it came from, so every
 version stays valid and unchanged (the immutable-mesh rule of STYLE.md) and a break costs what it
 edits, not the size of the sheet. `array()` assembles the contiguous array once per version
-(read-only, cached) for the vectorized code that reads the whole sheet; once the replaced chunks
-outnumber REBASE_FRACTION of all, an edit assembles a new base (amortized O(1) per edited row).
+(read-only, cached) for the vectorized code that reads the whole sheet, and `Rows.of` of that array
+starts a fresh base. A version holds at most one replaced copy per chunk: an edit copies the table
+of replaced chunks (a dict of at most n / CHUNK_ROWS entries, ~30 µs at 250k rows) and the chunks
+it touches. (Folding the replaced chunks into a new base from time to time was measured to cost
+more: it copies the whole array every few breaks.)
 """
 from __future__ import annotations
 
 import numpy as np
 
 CHUNK_ROWS = 256  # a chunk of triangles is 6 kB; of vertex incidence 32 kB
-REBASE_FRACTION = 0.125
 
 
 def frozen(a: np.ndarray) -> np.ndarray:
@@ -87,12 +89,6 @@ class Rows:
             out[j] = self.row(i)
         return out
 
-    def _edited(self, over: dict[int, np.ndarray], n: int) -> "Rows":
-        chunks = -(-n // CHUNK_ROWS)
-        if len(over) > max(8, REBASE_FRACTION * chunks):  # assemble a new base now and then
-            return Rows.of(Rows(self._base, over, n).array())
-        return Rows(self._base, over, n)
-
     def with_rows(self, idx, values) -> "Rows":
         """A version with rows idx (k,) set to values (k, ...); copies only the touched chunks."""
         idx = np.asarray(idx, dtype=np.int64).ravel()
@@ -108,7 +104,7 @@ class Rows:
             chunk = self._chunk(c).copy()
             chunk[idx[sel] % CHUNK_ROWS] = values[sel]
             over[c] = frozen(chunk)
-        return self._edited(over, self._n)
+        return Rows(self._base, over, self._n)
 
     def appended(self, values) -> "Rows":
         """A version with rows (k, ...) appended; copies at most the last, partial chunk."""
@@ -124,4 +120,4 @@ class Rows:
             values, start = values[fill:], start + min(fill, len(values))
         for i in range(0, len(values), CHUNK_ROWS):  # loops over new chunks (one per CHUNK_ROWS rows)
             over[(start + i) // CHUNK_ROWS] = frozen(values[i:i + CHUNK_ROWS].copy())
-        return self._edited(over, n)
+        return Rows(self._base, over, n)

@@ -35,17 +35,19 @@ def test_edits_and_appends_leave_every_older_version_unchanged():
         assert all(np.array_equal(r.row(i), a[i]) for i in range(len(a)))
 
 
-def test_an_edit_copies_only_its_chunk_and_many_edits_rebase():
+def test_an_edit_copies_only_its_chunk():
     r = Rows.of(np.arange(400))
     s = r.with_rows([5], [-1])
     assert s._base is r._base and list(s._over) == [1]  # chunk 1 of 4-row chunks, the rest shared
     assert r.array()[5] == 5 and s.array()[5] == -1
     t = s
-    for i in range(0, 400, 4):  # touch every chunk: the overrides are folded into a new base
+    for i in range(0, 400, 4):  # touch every chunk: at most one replaced copy per chunk
         t = t.with_rows([i], [-i])
-    assert len(t._over) <= max(8, rows_mod.REBASE_FRACTION * 100) and t._base is not r._base
-    np.testing.assert_array_equal(t.array(), np.where(np.arange(400) % 4 == 0, -np.arange(400),
-                                                      np.where(np.arange(400) == 5, -1, np.arange(400))))
+    assert len(t._over) == 100 and t._base is r._base
+    expected = np.where(np.arange(400) % 4 == 0, -np.arange(400), np.where(np.arange(400) == 5, -1, np.arange(400)))
+    np.testing.assert_array_equal(t.array(), expected)
+    fresh = Rows.of(t.array())  # the assembled array is the base of a fresh version, shared
+    assert fresh._base is t.array() and not fresh._over
 
 
 def test_arrays_are_read_only_and_the_source_is_copied():
