@@ -70,6 +70,32 @@ def time_simulation(resolution: int, steps: int, repeats: int) -> dict:
             "seconds": med, "spread": [min(totals), max(totals)]}
 
 
+def time_remesh(resolution: int, breaks: int = 10) -> dict:
+    """Per-break seconds of remeshing alone (break_node + crack bookkeeping): `breaks` successive
+    breaks of neighbouring nodes down the middle of the bench sheet, one crack growing a cell at a
+    time, outside the step (warm caches): the cost of the local edit itself, without the cache
+    misses that a step's large arrays cause."""
+    from pipeline import cracks as crk
+    from pipeline.remesh import break_node
+
+    scene = bench_scene(resolution)
+    mesh = sim.initial_mesh(scene)
+    mesh.triangles_at(0)  # the vertex incidence is built once per simulation
+    bounds = ((0.0, 0.0), (scene.sheet.width, scene.sheet.height))
+    x, y, cell = scene.sheet.width / 2, scene.sheet.height / 2, scene.sheet.width / resolution
+    # the nodes first (a scan of the sheet between breaks would flush the caches)
+    nodes = [sim.nearest_node(mesh.rest, (x, y + (j - breaks / 2) * cell))[0] for j in range(1, breaks + 1)]
+    times, cracks = [], ()
+    for j, node in enumerate(nodes, start=1):
+        t0 = time.perf_counter()
+        result = break_node(mesh, node, np.array([0.0, 1.0]), bounds)
+        if result is not None:
+            mesh = result.mesh
+            cracks, _ = crk.grow(cracks, mesh, result.cuts, j)
+        times.append(time.perf_counter() - t0)
+    return {"nodes": sim.initial_mesh(scene).n_nodes, **_spread(times)}
+
+
 def growth_exponent(rows: list[dict]) -> float:
     """Least-squares slope of log(step time) against log(nodes)."""
     x = np.log([r["nodes"] for r in rows])
@@ -163,6 +189,10 @@ def markdown(results: dict) -> str:
     sim_res = results["simulation"]
     lines += ["", f"Growth exponent of step time against nodes: {sim_res['growth_exponent']:.2f}"
               + (f" (10k–250k nodes: {sim_res['growth_exponent_large']:.2f})" if "growth_exponent_large" in sim_res else "")]
+    alone = sim_res.get("remesh_alone")
+    if alone:
+        lines += ["", "Remeshing alone, per break (10 successive breaks, warm caches): " + ", ".join(
+            f"{r['nodes']} nodes {1e3 * r['median']:.2f} ms ({1e3 * r['min']:.2f}–{1e3 * r['max']:.2f})" for r in alone)]
     tex = results.get("texture")
     if tex:
         lines += ["", "## Texture", "",
@@ -215,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"(solve {r['seconds']['solve']:.3f}, remesh {1e3 * r['seconds']['remesh']:.2f} ms)", flush=True)
         rows += big
         results["simulation"]["growth_exponent_large"] = growth_exponent(big)
+        results["simulation"]["remesh_alone"] = [time_remesh(res) for res in (45, 142, 447, 707)]
         results["simulation"]["growth_exponent"] = growth_exponent(rows)
     default_out = args.out / "default"
     results["texture"] = bench_texture(default_out, repeats=2 if quick else 5)
