@@ -181,3 +181,25 @@ def test_breaks_leave_the_earlier_mesh_and_its_incidence_unchanged():
         m0.tris[0, 0] = 1  # the arrays are read-only
     with pytest.raises(TypeError, match="unknown"):
         m0.with_(position=m0.pos)
+
+
+def test_a_vertex_that_outgrows_its_incidence_slots_gets_a_rebuilt_incidence():
+    from pipeline.mesh import Mesh, Topology, grid_mesh
+    from pipeline.rows import Rows
+
+    m = grid_mesh(0.3, 0.2, 8)
+    full = Topology.build(m.tris, m.origin, m.n_nodes)
+    width = int(np.bincount(m.tris.ravel()).max())  # no spare slot: the first vertex that gains a triangle overflows
+    m = Mesh(m.rest, m.pos, m.tris, m.origin, Topology(Rows.of(full.incident.array()[:, :width]), full.group_size, width))
+    overflowed = False
+    for node in range(10, m.n_nodes, 7):  # breaks until one overflows
+        r = break_node(m, node, np.array([0.3, 1.0]))
+        if r is None:
+            continue
+        overflowed |= r.mesh._topology is None
+        m = r.mesh
+        fresh = Topology.build(m.tris, m.origin, m.n_nodes)
+        assert all(m.triangles_at(v) == fresh.triangles_at(v) for v in range(m.n_nodes))
+        if overflowed:
+            break
+    assert overflowed
