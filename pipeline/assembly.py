@@ -90,27 +90,38 @@ def _edges(pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return ca, cb, np.maximum(pa, pb), np.minimum(pa, pb), (pa >= 0) & (pb >= 0), pa < pb
 
 
-def _scalar_pattern(bptr: np.ndarray, brow: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The scalar CSC (indptr, indices) of a block lower pattern, and where node column p's dof
-    columns start: start0 = 4·bptr[p] − p (column 2p holds 2c_p entries, 2p+1 then 2c_p − 1)."""
+def _scalar_layout(bptr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Where the dof columns of a block lower pattern start: node column p with c_p entries gives
+    column 2p at start0 = 4·bptr[p] − p (2c_p entries) and 2p+1 at start1 = start0 + 2c_p
+    (2c_p − 1 entries). Returns the scalar CSC indptr, start0, start1 and nnz."""
     f = len(bptr) - 1
-    count = np.diff(bptr)
-    diag = np.arange(f, dtype=np.int64)
-    start0 = 4 * bptr[:-1] - diag
-    start1 = start0 + 2 * count
+    start0 = 4 * bptr[:-1] - np.arange(f, dtype=np.int64)
+    start1 = start0 + 2 * np.diff(bptr)
     nnz = int(4 * bptr[-1] - f)
-    itype = np.int32 if nnz < 2**31 - 1 else np.int64
-    indptr = np.empty(2 * f + 1, dtype=itype)
+    indptr = np.empty(2 * f + 1, dtype=np.int32 if nnz < 2**31 - 1 else np.int64)
     indptr[0:-1:2], indptr[1:-1:2], indptr[-1] = start0, start1, nnz
-    indices = np.empty(nnz, dtype=itype)
-    bcol = np.repeat(diag, count)
-    rank = np.arange(len(brow)) - bptr[bcol]
-    first = start0[bcol] + 2 * rank  # column 2p: rows 2q and 2q + 1 of every block entry (q, p)
-    indices[first], indices[first + 1] = 2 * brow, 2 * brow + 1
-    off = rank > 0  # column 2p + 1: its diagonal, then rows 2q and 2q + 1 below the diagonal block
-    second = start1[bcol[off]] + 2 * rank[off] - 1
-    indices[second], indices[second + 1] = 2 * brow[off], 2 * brow[off] + 1
-    indices[start1] = 2 * diag + 1
+    return indptr, start0, start1, nnz
+
+
+def _place_rows(indices: np.ndarray, start0: np.ndarray, start1: np.ndarray, col: np.ndarray, rank: np.ndarray,
+                row: np.ndarray) -> None:
+    """Write the scalar rows of block entries (row node q, column node p, rank j in its column)
+    into `indices`: column 2p gets rows 2q and 2q + 1; column 2p + 1 rows 2q and 2q + 1 below its
+    diagonal block (j > 0), or only its diagonal 2p + 1 (j = 0)."""
+    at0 = start0[col] + 2 * rank
+    indices[at0], indices[at0 + 1] = 2 * row, 2 * row + 1
+    off = rank > 0
+    at1 = start1[col[off]] + 2 * rank[off] - 1
+    indices[at1], indices[at1 + 1] = 2 * row[off], 2 * row[off] + 1
+    indices[start1[col[~off]]] = 2 * row[~off] + 1
+
+
+def _scalar_pattern(bptr: np.ndarray, brow: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scalar CSC (indptr, indices) of a block lower pattern, and start0 (`_scalar_layout`)."""
+    indptr, start0, start1, nnz = _scalar_layout(bptr)
+    indices = np.empty(nnz, dtype=indptr.dtype)
+    bcol = np.repeat(np.arange(len(bptr) - 1, dtype=np.int64), np.diff(bptr))
+    _place_rows(indices, start0, start1, bcol, np.arange(len(brow)) - bptr[bcol], brow)
     return indptr, indices, start0
 
 
@@ -235,29 +246,17 @@ def update_pattern(old: LowerPattern, corners: np.ndarray, position: np.ndarray)
     bkeys = np.repeat(np.arange(f, dtype=np.int64), np.diff(bptr)) * KEY_BASE + brow
     # The scalar pattern: old entries keep their rows and move with their column, by 4 Δbptr[p]
     # (column 2p) plus 2 Δc_p (column 2p + 1); the fresh block entries fill the new places.
-    count = count0 + added
-    start0 = 4 * bptr[:-1] - np.arange(f, dtype=np.int64)
-    start1 = start0 + 2 * count
-    nnz = int(4 * bptr[-1] - f)
-    itype = np.int32 if nnz < 2**31 - 1 else np.int64
-    indptr = np.empty(2 * f + 1, dtype=itype)
-    indptr[0:-1:2], indptr[1:-1:2], indptr[-1] = start0, start1, nnz
+    indptr, start0, start1, nnz = _scalar_layout(bptr)
     shift0 = start0[:f0] - (4 * old.node_indptr[:-1] - np.arange(f0))
     shift = np.zeros(2 * f0 + 1, dtype=np.int64)  # the last entry: prescribed entries stay 0
     shift[0:-1:2], shift[1:-1:2] = shift0, shift0 + 2 * added[:f0]
-    indices = np.empty(nnz, dtype=itype)
+    indices = np.empty(nnz, dtype=indptr.dtype)
     indices[np.arange(old.nnz) + np.repeat(shift[:-1], np.diff(old.indptr))] = old.indices
-    rank = count0[fcol] + np.arange(len(fresh)) - first_fresh
-    at0 = start0[fcol] + 2 * rank  # column 2p: rows 2q and 2q + 1
-    indices[at0], indices[at0 + 1] = 2 * frow, 2 * frow + 1
-    off = rank > 0  # column 2p + 1: rows 2q and 2q + 1 below its diagonal, or the diagonal itself
-    at1 = start1[fcol[off]] + 2 * rank[off] - 1
-    indices[at1], indices[at1 + 1] = 2 * frow[off], 2 * frow[off] + 1
-    indices[start1[fcol[~off]]] = 2 * frow[~off] + 1
+    _place_rows(indices, start0, start1, fcol, count0[fcol] + np.arange(len(fresh)) - first_fresh, frow)
     shift = shift.astype(old.slot.dtype)
-    slot = np.empty(k * len(old.local[0]), dtype=itype)
-    column = np.empty_like(slot)
     P = len(old.local[0])
+    slot = np.empty(k * P, dtype=indptr.dtype)
+    column = np.empty_like(slot)
     slot[:k0 * P] = old.slot + shift[old.column]
     column[:k0 * P] = old.column
     new_slot, new_column, _ = _element_slots(pos, bptr, bkeys, start0)
