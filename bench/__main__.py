@@ -80,6 +80,7 @@ def time_remesh(resolution: int, breaks: int = 10) -> dict:
 
     scene = bench_scene(resolution)
     mesh = sim.initial_mesh(scene)
+    nodes0 = mesh.n_nodes
     mesh.triangles_at(0)  # the vertex incidence is built once per simulation
     bounds = ((0.0, 0.0), (scene.sheet.width, scene.sheet.height))
     x, y, cell = scene.sheet.width / 2, scene.sheet.height / 2, scene.sheet.width / resolution
@@ -93,7 +94,7 @@ def time_remesh(resolution: int, breaks: int = 10) -> dict:
             mesh = result.mesh
             cracks, _ = crk.grow(cracks, mesh, result.cuts, j)
         times.append(time.perf_counter() - t0)
-    return {"nodes": sim.initial_mesh(scene).n_nodes, **_spread(times)}
+    return {"nodes": nodes0, **_spread(times)}
 
 
 def growth_exponent(rows: list[dict]) -> float:

@@ -21,11 +21,10 @@ LIMIT = 2**31 - 1  # mallopt takes an int: blocks up to 2 GiB come from the heap
 def keep_freed_blocks() -> bool:
     """Ask glibc to keep freed blocks (up to 2 GiB) for reuse; True if it accepted."""
     name = ctypes.util.find_library("c")
-    try:
-        libc = ctypes.CDLL(name) if name else None
-        mallopt = libc.mallopt if libc is not None else None
-    except (OSError, AttributeError):
+    if not name:
         return False
-    if mallopt is None:
+    try:
+        mallopt = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):
         return False
     return bool(mallopt(M_MMAP_THRESHOLD, LIMIT)) and bool(mallopt(M_TRIM_THRESHOLD, LIMIT))

@@ -316,42 +316,30 @@ def break_node(mesh: Mesh, node: int, direction: np.ndarray,
     return BreakResult(mesh=m, cuts=cuts, parent_a=pa, parent_b=pb, weight=w)
 
 
-def _child_values(values, result: BreakResult, n: int, combine) -> list:
-    """Values of the appended vertices, each from its two parents (which may be new themselves)."""
-    new: list = []
+def _extended(values, result: BreakResult, combine) -> Rows:
+    """Per-vertex `values` (a Rows, or an array) with the break's appended vertices added, each
+    `combine(value of parent a, value of parent b, w)` (a parent may itself be new)."""
+    values = Rows.of(values)
+    n, new = len(values), []
 
     def value(i: int):
-        return new[i - n] if i >= n else (values.row(i) if isinstance(values, Rows) else values[i])
+        return new[i - n] if i >= n else values.row(i)
 
     for a, b, w in zip(result.parent_a.tolist(), result.parent_b.tolist(), result.weight.tolist()):
         new.append(combine(value(a), value(b), w))  # loops over the break's few new vertices
-    return new
+    return values.appended(np.array(new, dtype=values.dtype))
 
 
-def extend_by_parents(values, result: BreakResult):
+def extend_by_parents(values, result: BreakResult) -> Rows:
     """Per-vertex `values` (n_old, ...) extended to the vertices a break appended, each interpolated
-    from its parents in order (a parent may itself be new). Booleans take the AND of the parents.
-    A `Rows` gives a new `Rows` that shares the old rows (costs the new vertices only); an array
-    gives a new array."""
-    n = len(values)
+    from its parents in order. Booleans take the AND of the parents. Returns a `Rows` that shares
+    the old rows (it costs the new vertices only)."""
     if values.dtype == bool:
-        new = _child_values(values, result, n, lambda x, y, w: x & y)
-    else:
-        new = _child_values(values, result, n, lambda x, y, w: (1.0 - w) * x + w * y)
-    if isinstance(values, Rows):
-        return values.appended(np.array(new, dtype=values.dtype))
-    out = np.empty((n + len(new),) + values.shape[1:], dtype=values.dtype)
-    out[:n] = values
-    out[n:] = np.array(new, dtype=values.dtype).reshape((len(new),) + values.shape[1:])
-    return out
+        return _extended(values, result, lambda x, y, w: x & y)
+    return _extended(values, result, lambda x, y, w: (1.0 - w) * x + w * y)
 
 
-def extend_labels(labels, result: BreakResult, none: int = -1):
+def extend_labels(labels, result: BreakResult, none: int = -1) -> Rows:
     """Per-vertex integer `labels` (n_old,) extended to the appended vertices: a vertex whose two
-    parents carry the same label keeps it (a copy of a labelled node), any other gets `none`.
-    A `Rows` gives a `Rows`, an array an array."""
-    n = len(labels)
-    new = np.array(_child_values(labels, result, n, lambda x, y, w: x if x == y else none), dtype=labels.dtype)
-    if isinstance(labels, Rows):
-        return labels.appended(new)
-    return np.concatenate([labels, new])
+    parents carry the same label keeps it (a copy of a labelled node), any other gets `none`."""
+    return _extended(labels, result, lambda x, y, w: x if x == y else none)

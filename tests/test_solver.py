@@ -137,7 +137,7 @@ def _element_problem(mesh, model="cst"):
     from pipeline.fem import element_matrices
 
     Ke, dofs = element_matrices(mesh.pos, mesh.tris, model, E, NU, T)
-    K, f, prescribed = _problem(mesh) if model == "cst" else (None,) + _problem(mesh)[1:]
+    _, f, prescribed = _problem(mesh)
     return Ke, dofs, f, ~prescribed[0::2]
 
 
