@@ -62,11 +62,6 @@ class LowerPattern:
     def nnz(self) -> int:
         return len(self.indices)
 
-    def node_graph(self) -> sp.csc_matrix:
-        """(f, f) lower-triangle node adjacency (ones) in elimination positions, for an ordering."""
-        f = len(self.node_indptr) - 1
-        return sp.csc_matrix((np.ones(len(self.node_rows)), self.node_rows, self.node_indptr), shape=(f, f))
-
 
 def natural_positions(free_nodes: np.ndarray) -> np.ndarray:
     """(n,) int64 elimination positions of the free nodes in increasing id order, −1 elsewhere."""
@@ -173,10 +168,10 @@ def _element_slots(pos: np.ndarray, bptr: np.ndarray, bkeys: np.ndarray, start0:
     return np.where(dropped, 0, slot).astype(itype), np.where(dropped, -1, column).astype(itype), (a, b)
 
 
-def lower_pattern(corners: np.ndarray, position: np.ndarray) -> LowerPattern:
-    """The pattern and scatter map of the free block for elements with (k, c) node `corners` (each
-    element's dofs ordered (x₀, y₀, x₁, y₁, …)) and (n,) node elimination `position`s (−1:
-    prescribed). Every free node must belong to an element (else K would be singular)."""
+def _block_pattern(corners: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The node-level lower pattern of elements with (k, c) node `corners` at (n,) elimination
+    `position`s (−1: prescribed): (f + 1,) indptr and row positions, column-major with sorted rows
+    and every free node's diagonal first; also the corners' positions (k, c) and f."""
     f = int(position.max()) + 1 if len(position) else 0
     pos = position[corners]  # (k, c)
     present = np.zeros(f + 1, dtype=bool)
@@ -184,13 +179,26 @@ def lower_pattern(corners: np.ndarray, position: np.ndarray) -> LowerPattern:
     if not present[:f].all():
         raise ValueError(f"{int((~present[:f]).sum())} free node(s) belong to no element")
     _, _, prow, pcol, keep, _ = _edges(pos)
-    # The node pattern, column-major with sorted rows: every free node has its diagonal first.
     diag = np.arange(f, dtype=np.int64)
     block = sp.csc_matrix((np.ones(int(keep.sum()) + f), (np.concatenate([prow[keep], diag]),
                                                           np.concatenate([pcol[keep], diag]))), shape=(f, f))
     block.sum_duplicates()  # sorts the rows of every column and merges repeated pairs
-    bptr, brow = block.indptr.astype(np.int64), block.indices.astype(np.int64)
-    bkeys = np.repeat(diag, np.diff(bptr)) * KEY_BASE + brow
+    return block.indptr.astype(np.int64), block.indices.astype(np.int64), pos, f
+
+
+def node_graph(corners: np.ndarray, position: np.ndarray) -> sp.csc_matrix:
+    """(f, f) lower-triangle node adjacency (ones) of the elements in elimination positions, for a
+    fill-reducing ordering (no scatter map)."""
+    bptr, brow, _, f = _block_pattern(corners, position)
+    return sp.csc_matrix((np.ones(len(brow)), brow, bptr), shape=(f, f))
+
+
+def lower_pattern(corners: np.ndarray, position: np.ndarray) -> LowerPattern:
+    """The pattern and scatter map of the free block for elements with (k, c) node `corners` (each
+    element's dofs ordered (x₀, y₀, x₁, y₁, …)) and (n,) node elimination `position`s (−1:
+    prescribed). Every free node must belong to an element (else K would be singular)."""
+    bptr, brow, pos, f = _block_pattern(corners, position)
+    bkeys = np.repeat(np.arange(f, dtype=np.int64), np.diff(bptr)) * KEY_BASE + brow
     indptr, indices, start0 = _scalar_pattern(bptr, brow)
     slot, column, local = _element_slots(pos, bptr, bkeys, start0)
     return LowerPattern(corners=corners, position=position, indptr=indptr, indices=indices, slot=slot.ravel(),

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg, splu
 
-from .assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, update_pattern
+from .assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, node_graph, update_pattern
 from .fem import free_system, prescribed_load
 
 PCG_RTOL = 1e-12
@@ -171,11 +171,11 @@ def node_positions(free_nodes: np.ndarray, previous: Factor | None) -> np.ndarra
 AMD_BELOW = 5_000
 
 
-def _node_order(pattern: LowerPattern) -> np.ndarray:
-    """A fill-reducing order of the pattern's node graph (CHOLMOD's AMD or METIS), as a permutation."""
+def _node_order(graph: sp.csc_matrix) -> np.ndarray:
+    """A fill-reducing order of a node graph (`assembly.node_graph`; CHOLMOD's AMD or METIS), as a
+    permutation."""
     from sksparse.cholmod import analyze
 
-    graph = pattern.node_graph()
     f = graph.shape[0]
     # analyze reads the pattern only; a dominant diagonal keeps the matrix formally definite
     return analyze(graph + sp.identity(f, format="csc") * (1.0 + np.diff(graph.indptr).max()),
@@ -191,9 +191,8 @@ def factorize_elements(Ke: np.ndarray, corners: np.ndarray, free_nodes: np.ndarr
 
     position = node_positions(free_nodes, previous)
     appended = 0
-    if position is None:  # a fresh order: the node graph in natural numbering, ordered by METIS
-        natural = natural_positions(free_nodes)
-        perm = _node_order(lower_pattern(corners, natural))
+    if position is None:  # a fresh order: the node graph in natural numbering, ordered by AMD or METIS
+        perm = _node_order(node_graph(corners, natural_positions(free_nodes)))
         position = np.full(len(free_nodes), -1, dtype=np.int64)
         position[np.flatnonzero(free_nodes)[perm]] = np.arange(len(perm))
     else:
