@@ -12,13 +12,16 @@ PY    := $(VENV)/bin/python
 # and a threaded OpenBLAS for it; SLURM and munge for `make farm ENGINE=slurm` and its integration test.
 APT_PACKAGES := libllvm19 libsuitesparse-dev libopenblas0-pthread slurm-wlm munge
 
-# Code each stage's outputs depend on (editing a stage reruns it and everything after it).
-COMMON_SRC := pipeline/scene.py pipeline/fileio.py pipeline/plyio.py pipeline/tolerances.py pipeline/cli.py
-SIM_SRC    := $(COMMON_SRC) pipeline/mesh.py pipeline/fem.py pipeline/fracture.py pipeline/remesh.py \
-              pipeline/cracks.py pipeline/simulate.py pipeline/solver.py pipeline/material.py \
-              pipeline/formation.py pipeline/loads.py
-TEX_SRC    := $(COMMON_SRC) pipeline/exrio.py $(wildcard pipeline/texture*.py pipeline/noise*.py pipeline/ribbon*.py)
-RENDER_SRC := $(COMMON_SRC) pipeline/exrio.py $(wildcard render/*.py)
+# Code each stage's outputs depend on, derived from the stage's imports (pipeline/stagedeps.py, no
+# hand-kept lists): editing any file a stage's command imports reruns that stage and everything after it.
+DEPS_PY    := $(if $(wildcard $(PY)),$(PY),python3)
+SIM_SRC    := $(shell $(DEPS_PY) pipeline/stagedeps.py simulate)
+TEX_SRC    := $(shell $(DEPS_PY) pipeline/stagedeps.py texture)
+RENDER_SRC := $(shell $(DEPS_PY) pipeline/stagedeps.py render)
+# Per-stage scene digests (pipeline.io.layout: OUT/digests/STAGE): each covers only the sections its
+# stage reads and is rewritten only when it changes, so a [render] edit re-renders without simulating
+# or baking, and a [texture] edit re-bakes and re-renders without simulating.
+DIGEST     = $(OUT)/digests/$(1)
 # Number of steps of the scene, read by the one scene parser (recursive '=': only run when used).
 STEPS = $(shell $(PY) -m pipeline steps $(SCENE))
 STEP_IDS = $(shell seq -f '%04g' 0 $(STEPS))
@@ -51,26 +54,30 @@ $(VENV)/.installed: pyproject.toml
 test: $(VENV)/.installed ## run the test suite
 	$(PY) -m pytest -q
 
+# --- per-stage digests of SCENE: checked when SCENE changes, their time changes only with their content ---
+$(OUT)/digests/%: $(SCENE) | $(VENV)/.installed
+	@$(PY) -m pipeline digest $(SCENE) --stage $* --write $@
+
 # --- simulation: sequential, one stamp for all steps ---------------------------------------
-$(OUT)/sim/.done: $(SCENE) $(SIM_SRC) | $(VENV)/.installed
+$(OUT)/sim/.done: $(call DIGEST,simulate) $(SIM_SRC) | $(VENV)/.installed
 	$(PY) -m pipeline simulate $(SCENE) --out $(OUT)
 
 sim: $(OUT)/sim/.done ## simulate SCENE into OUT/sim/ (one PLY + cracks JSON per step)
 
 # --- texture: one target per step (parallel with make -j) -----------------------------------
 TEXTURES = $(foreach k,$(STEP_IDS),$(OUT)/tex/step_$(k)/manifest.json)
-$(OUT)/tex/step_%/manifest.json: $(OUT)/sim/.done $(TEX_SRC)
+$(OUT)/tex/step_%/manifest.json: $(OUT)/sim/.done $(call DIGEST,texture) $(TEX_SRC)
 	$(PY) -m pipeline texture $(SCENE) --step $* --out $(OUT)
 
 textures: $(OUT)/sim/.done ## bake torn-edge ribbons and alpha maps, one job per step
 	@$(MAKE) --no-print-directory $(TEXTURES)
 
-# The manifests are the texture targets: keep them even though frames reach them through a chain.
-.PRECIOUS: $(OUT)/tex/step_%/manifest.json
+# The manifests and digests are real targets: keep them even though frames reach them through a chain.
+.PRECIOUS: $(OUT)/tex/step_%/manifest.json $(OUT)/digests/%
 
 # --- render: one target per frame ---------------------------------------------------------------
 FRAMES = $(foreach k,$(STEP_IDS),$(OUT)/frames/frame_$(k).exr)
-$(OUT)/frames/frame_%.exr: $(OUT)/tex/step_%/manifest.json $(RENDER_SRC)
+$(OUT)/frames/frame_%.exr: $(OUT)/tex/step_%/manifest.json $(call DIGEST,render) $(RENDER_SRC)
 	$(PY) -m render frame $(SCENE) --step $* --out $(OUT)
 
 frames: $(OUT)/sim/.done ## render every step of SCENE to OUT/frames/frame_NNNN.exr

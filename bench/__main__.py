@@ -18,8 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline import simulate as sim
-from pipeline.scene import parse_scene
+from pipeline.scene import load_scene
+from pipeline.sim import simulate as sim
+from pipeline.sim.stage import run, simulate, step_files
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,31 +35,43 @@ PAPER_TABLE = [(64, 98, 0.7), (144, 242, 1.8), (256, 450, 4.9), (400, 722, 12.2)
 PAPER_SIZES = [(8, 0), (12, 1), (16, 2), (20, 3), (24, 4), (45, 4)]
 
 
-def bench_scene(resolution: int, aspect: float = 0.5) -> object:
+def bench_scene(resolution: int, aspect: float = 0.5, steps: int | None = None) -> object:
     """The default scene's set-up on a sheet of 0.297 m × aspect·0.297 m at `resolution` cells
-    along x; τ tiny so that every step breaks a node."""
-    text = (ROOT / "scenes" / "default.toml").read_text()
-    h = 0.297 * aspect
-    text = text.replace("height = 0.210", f"height = {h!r}").replace("0.210]", f"{h!r}]")
-    text = text.replace("resolution = 24", f"resolution = {resolution}").replace("toughness = 5.0", "toughness = 1e-6")
-    return parse_scene(text, f"bench_r{resolution}.toml")
+    along x (loads on the top edge stay on it); τ tiny so that every step breaks a node."""
+    scene = load_scene(ROOT / "scenes" / "default.toml")
+    doc = scene.document()
+    h = scene.sheet.width * aspect
+
+    def on_top(entry: dict) -> dict:
+        x, y = entry["at"]
+        return {**entry, "at": [x, h if y == scene.sheet.height else y]}
+
+    loads = {kind: [on_top(e) for e in entries] for kind, entries in doc["loads"].items()}
+    changes = {"sheet": {"height": h, "resolution": resolution}, "material": {"toughness": 1e-6}, "loads": loads}
+    if steps is not None:
+        changes["simulation"] = {"steps": steps}
+    return scene.replace(changes, name=f"bench_r{resolution}")
 
 
 def time_simulation(resolution: int, steps: int, repeats: int) -> dict:
-    """Median per-step seconds by phase over `repeats` runs of `steps` steps each."""
+    """Median per-step seconds by phase over `repeats` runs of `steps` steps each (steps 1…steps of
+    the one simulation loop, pipeline.simulate, and the step files it would write)."""
     per_run = []
     for _ in range(repeats):
-        scene = bench_scene(resolution)
-        state = sim.initial_state(scene)
-        n0, m0 = state.mesh.n_nodes, state.mesh.n_tris
+        scene = bench_scene(resolution, steps=steps)
+        loop = simulate(scene)
+        first = next(loop)
+        n0, m0 = first.state.mesh.n_nodes, first.state.mesh.n_tris
         rows = []
-        for k in range(1, steps + 1):
+        while True:
             t0 = time.perf_counter()
-            state, report = sim.step(state, scene, k)
+            s = next(loop, None)
+            if s is None:
+                break
             t1 = time.perf_counter()
-            sim.step_files(scene, state, report)
+            step_files(scene, s)
             t2 = time.perf_counter()
-            rows.append({**report.seconds, "write": t2 - t1, "total": t2 - t0, "broke": report.broken is not None})
+            rows.append({**s.seconds, "write": t2 - t1, "total": t2 - t0, "broke": s.report.broken is not None})
         per_run.append(rows)
     phases = ["solve", "tensor", "remesh", "arrays", "write", "total"]
     med = {p: statistics.median(r[p] for rows in per_run for r in rows) for p in phases}
@@ -75,8 +88,8 @@ def time_remesh(resolution: int, breaks: int = 10) -> dict:
     breaks of neighbouring nodes down the middle of the bench sheet, one crack growing a cell at a
     time, outside the step (warm caches): the cost of the local edit itself, without the cache
     misses that a step's large arrays cause."""
-    from pipeline import cracks as crk
-    from pipeline.remesh import break_node
+    from pipeline.sim import cracks as crk
+    from pipeline.sim.remesh import break_node
 
     scene = bench_scene(resolution)
     mesh = sim.initial_mesh(scene)
@@ -110,11 +123,12 @@ def _spread(values: list[float]) -> dict:
 
 def bench_texture(out: Path, repeats: int) -> dict:
     """Turbulence throughput and seconds per texture step of the default scene's last step."""
-    from pipeline.scene import load_scene
-    from pipeline.texture import bake_step, bench_turbulence
+    from pipeline.texture import bake_step
+
+    from .texture import bench_turbulence
 
     scene = load_scene(ROOT / "scenes" / "default.toml")
-    sim.run(scene, out, log=lambda s: None)  # fresh: an older build may be from another scene version
+    run(scene, out, log=lambda s: None)  # fresh: an older build may be from another scene version
     rates = [bench_turbulence() for _ in range(repeats)]
     times = []
     for _ in range(repeats):
@@ -127,8 +141,7 @@ def bench_texture(out: Path, repeats: int) -> dict:
 
 def bench_render(out: Path, quick: bool) -> dict:
     """One frame of the default scene's last step at its settings (preview settings when quick)."""
-    from pipeline.scene import load_scene
-    from render.bench import frame_stats
+    from .render import frame_stats
 
     scene = load_scene(ROOT / "scenes" / "default.toml")
     runs = [frame_stats(scene, scene.simulation.steps, out, preview=quick) for _ in range(1 if quick else 3)]
@@ -154,7 +167,7 @@ def bench_end_to_end(out: Path) -> dict:
 
 
 def machine() -> dict:
-    from pipeline.solver import cholmod_available
+    from pipeline.sim.solver import cholmod_available
 
     info = {"python": platform.python_version(), "platform": platform.platform(), "cpus": os.cpu_count(),
             "numpy": np.__version__, "cholmod": cholmod_available()}
@@ -221,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="reduced set (also QUICK=1)")
     p.add_argument("--out", type=Path, default=ROOT / "build" / "bench")
     args = p.parse_args(argv)
-    from pipeline.heap import keep_freed_blocks
+    from pipeline.sim.heap import keep_freed_blocks
 
     results_heap = keep_freed_blocks()  # as `python -m pipeline simulate` does
     quick = args.quick
@@ -259,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         results["end_to_end"] = bench_end_to_end(args.out / "e2e")
         print(f"end to end: make -j2 frames {results['end_to_end']['seconds']:.1f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    from pipeline.fileio import write_bytes, write_json
+    from pipeline.io.atomic import write_bytes, write_json
     write_json(args.out / "results.json", results)
     md = markdown(results)
     write_bytes(args.out / "results.md", md.encode())

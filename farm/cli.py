@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pipeline.cli import default_out, run_command
+from pipeline.cli import run_command
+from pipeline.io.layout import default_out
 from pipeline.scene import SceneError, load_scene
 
 from . import jobs, local, openjd, slurm

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from pipeline.exrio import ExrError, read_exr
+from pipeline.io.exr import ExrError, read_exr
+from pipeline.io.layout import Layout
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("simulate", "texture", "render")
@@ -41,7 +42,7 @@ class Task:
 
 
 def logs_dir(out: str | Path) -> Path:
-    return Path(out) / "farm" / "logs"
+    return Layout(out).farm_logs
 
 
 def log_path(task: Task) -> Path:
@@ -51,11 +52,12 @@ def log_path(task: Task) -> Path:
 
 def output_path(task: Task) -> Path:
     """The file whose presence marks `task` as done (written last, atomically, by its stage)."""
+    layout = Layout(task.out)
     if task.stage == "simulate":
-        return task.out / "sim" / ".done"
+        return layout.sim_done
     if task.stage == "texture":
-        return task.out / "tex" / f"step_{task.step:04d}" / "manifest.json"
-    return task.out / "frames" / f"frame_{task.step:04d}.exr"
+        return layout.manifest(task.step)
+    return layout.frame(task.step)
 
 
 def _json(path: Path) -> Any:
@@ -77,12 +79,14 @@ def frame_is_valid(path: str | Path, scene_digest: str) -> bool:
 
 
 def output_is_valid(task: Task, scene: Any) -> bool:
-    """True when `task`'s output exists and was made from this version of the scene file."""
+    """True when `task`'s output exists and was made from this version of the scene sections its
+    stage reads (the stage's digest: a camera edit leaves the simulation and textures valid)."""
     path = output_path(task)
+    digest = scene.stage_digest(task.stage)
     if task.stage == "render":
-        return frame_is_valid(path, scene.digest)
+        return frame_is_valid(path, digest)
     record = _json(path)
-    if not isinstance(record, dict) or record.get("scene_digest") != scene.digest:
+    if not isinstance(record, dict) or record.get("scene_digest") != digest:
         return False
     if task.stage == "simulate":
         return record.get("steps") == scene.simulation.steps

@@ -1,4 +1,4 @@
-"""Command line of the pipeline stages: `python -m pipeline {simulate,texture,steps,keys} ...`.
+"""Command line of the pipeline stages: `python -m pipeline {simulate,texture,steps,digest,keys} ...`.
 
 Errors reach the user as one line on stderr and exit code 2 (bad input) or 1 (failure)."""
 from __future__ import annotations
@@ -7,17 +7,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from .scene import SceneError, key_table_markdown, load_scene
-
-
-def default_out(scene_name: str) -> Path:
-    """The default build folder of a scene, `build/<scene name>` (relative to the working directory)."""
-    return Path("build") / scene_name
+from pipeline.io.layout import default_out
+from pipeline.scene import STAGE_SECTIONS, SceneError, key_table_markdown, load_scene
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from .heap import keep_freed_blocks
-    from .simulate import run
+    from pipeline.sim.heap import keep_freed_blocks
+    from pipeline.sim.stage import run
 
     keep_freed_blocks()
     scene = load_scene(args.scene)
@@ -26,7 +22,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
 
 def _texture(args: argparse.Namespace) -> int:
-    from .texture import bake_step
+    from pipeline.texture.stage import bake_step
 
     scene = load_scene(args.scene)
     bake_step(scene, args.out or default_out(scene.name), args.step, log=lambda s: print(s, flush=True))
@@ -35,6 +31,17 @@ def _texture(args: argparse.Namespace) -> int:
 
 def _steps(args: argparse.Namespace) -> int:
     print(load_scene(args.scene).simulation.steps)
+    return 0
+
+
+def _digest(args: argparse.Namespace) -> int:
+    from pipeline.io.atomic import write_bytes
+
+    digest = load_scene(args.scene).stage_digest(args.stage)
+    if args.write is None:
+        print(digest)
+    elif not (args.write.is_file() and args.write.read_text(encoding="utf-8").strip() == digest):
+        write_bytes(args.write, (digest + "\n").encode())  # only when it changed: make compares times
     return 0
 
 
@@ -58,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("steps", help="print the scene's number of steps (for the Makefile)")
     s.add_argument("scene")
     s.set_defaults(func=_steps)
+    s = sub.add_parser("digest", help="print (or --write) the digest of the scene sections a stage reads")
+    s.add_argument("scene")
+    s.add_argument("--stage", required=True, choices=tuple(STAGE_SECTIONS))
+    s.add_argument("--write", type=Path, help="write it to this file, only when the file holds another digest")
+    s.set_defaults(func=_digest)
     s = sub.add_parser("keys", help="print the table of scene keys (README)")
     s.set_defaults(func=_keys)
     return p

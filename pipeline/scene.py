@@ -178,8 +178,6 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
     "render": RENDER_KEYS,
     "farm": FARM_KEYS,
 }
-# Sections that do not change any output: left out of the scene digest.
-UNDIGESTED = ("farm",)
 
 
 # --- the parsed scene ---------------------------------------------------------------------------
@@ -239,10 +237,21 @@ class Loads:
     grip: tuple[GripPoint, ...] = ()
 
 
+# The sections each stage reads, and so its digest covers (a stage reads everything upstream of it).
+STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
+    "simulate": ("sheet", "material", "loads", "simulation"),
+    "texture": ("sheet", "material", "loads", "simulation", "texture"),
+    "render": ("sheet", "material", "loads", "simulation", "texture", "render"),
+}
+
+
 @dataclass(frozen=True)
 class Scene:
-    """A validated scene. `digest` is the SHA-256 of its content (every section but [farm], as
-    canonical JSON: comments, layout and farm settings do not change it), recorded in outputs."""
+    """A validated scene. `digests[stage]` is the SHA-256 of the sections that stage reads
+    (STAGE_SECTIONS, as canonical JSON: comments, layout, [farm] and later stages' sections do not
+    change it); each stage records its own in its outputs and refuses inputs made from other
+    sections. `digest` is the render stage's (every section but [farm]). `source` is the parsed
+    document as canonical JSON, from which `replace` derives new scenes."""
 
     path: str
     name: str
@@ -254,10 +263,42 @@ class Scene:
     texture: Any
     render: Any
     farm: Any = Farm()
+    digests: tuple[tuple[str, str], ...] = ()
+    source: str = field(default="{}", repr=False)
 
     def error(self, key: str, message: str) -> SceneError:
         """A SceneError about `key` of this scene file."""
         return SceneError(f"{self.path}: {key}: {message}")
+
+    def stage_digest(self, stage: str) -> str:
+        """The digest of the sections `stage` ("simulate", "texture", "render") reads."""
+        return dict(self.digests)[stage]
+
+    def document(self) -> dict:
+        """The scene as a TOML-shaped mapping (a fresh copy: editing it changes nothing here)."""
+        return json.loads(self.source)
+
+    def replace(self, changes: dict, name: str | None = None) -> "Scene":
+        """A new scene with `changes` merged into this one's document and validated as a file is
+        (same checks, same messages). Tables merge key by key, anything else (values, arrays such as
+        `loads.fixed`) is replaced whole, and None removes a key (back to its default). E.g.
+        `scene.replace({"sheet": {"resolution": 48}}, name="default_r48")`; `name` (default: this
+        scene's) names the new scene's default build folder."""
+        if not isinstance(changes, dict):
+            raise SceneError(f"{self.path}: replace() takes a mapping of sections, got {type(changes).__name__}")
+        return parse_scene(_merged(self.document(), changes), name or self.name, self.path)
+
+
+def _merged(base: dict, changes: dict) -> dict:
+    out = dict(base)
+    for k, v in changes.items():
+        if v is None:
+            out.pop(k, None)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merged(out[k], v)
+        else:
+            out[k] = v
+    return out
 
 
 # --- parsing ------------------------------------------------------------------------------------
@@ -388,17 +429,29 @@ def _parse_loads(path: str, table: Any, sheet: Any) -> Loads:
     return Loads(tuple(fixed), tuple(parsed["force"]), tuple(grips))
 
 
-def parse_scene(text: str, path: str = "<scene>") -> Scene:
+def parse_scene_text(text: str, path: str = "<scene>") -> Scene:
     """Parse and validate scene TOML `text`; `path` is used in messages and for the scene name."""
+    if text.startswith("\ufeff"):
+        raise SceneError(f"{path}: starts with a UTF-8 byte-order mark; save the file as UTF-8 without BOM")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scene(doc, Path(path).stem, path)
+
+
+def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
+    """Validate a TOML-shaped `mapping` of sections (what a scene file parses to) into a Scene named
+    `name`, with exactly a file's checks and messages; messages start with `path` (default: `name`)."""
+    path = name if path is None else str(path)
+    doc = mapping
+    if not isinstance(doc, dict):
+        raise SceneError(f"{path}: a scene is a mapping of sections, got {type(doc).__name__}")
     allowed = set(SECTIONS) | {"loads"}
     for k in doc:
         if k not in allowed:
             raise SceneError(f"{path}: [{k}]: unknown section (known: {', '.join(sorted(allowed))})")
-    parts = {name: _parse_section(path, name, doc.get(name, {})) for name in SECTIONS}
+    parts = {name_: _parse_section(path, name_, doc.get(name_, {})) for name_ in SECTIONS}
     if "loads" not in doc:
         raise SceneError(f"{path}: [loads]: missing, expected [[loads.fixed]] (at least 2) and [[loads.force]] entries")
     loads = _parse_loads(path, doc["loads"], parts["sheet"])
@@ -408,12 +461,14 @@ def parse_scene(text: str, path: str = "<scene>") -> Scene:
             raise SceneError(f"{path}: [render].transmittance = {_fmt(list(r.transmittance))}, expected "
                              f"reflectance + transmittance ≤ 1 per channel (channel {c} sums to "
                              f"{r.reflectance[c] + r.transmittance[c]:g})")
-    return Scene(path=path, name=Path(path).stem, digest=content_digest(doc), loads=loads, **parts)
+    digests = tuple((stage, content_digest(doc, sections)) for stage, sections in STAGE_SECTIONS.items())
+    return Scene(path=path, name=name, digest=dict(digests)["render"], loads=loads, digests=digests,
+                 source=json.dumps(doc, sort_keys=True, default=str), **parts)
 
 
-def content_digest(doc: dict) -> str:
-    """SHA-256 of the parsed scene `doc` without the UNDIGESTED sections, as canonical JSON."""
-    content = {k: v for k, v in doc.items() if k not in UNDIGESTED}
+def content_digest(doc: dict, sections: tuple[str, ...]) -> str:
+    """SHA-256 of the parsed scene `doc`'s `sections` (those present), as canonical JSON."""
+    content = {k: v for k, v in doc.items() if k in sections}
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -426,7 +481,7 @@ def load_scene(path: str | Path) -> Scene:
         raise SceneError(f"{path}: no such scene file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SceneError(f"{path}: cannot read: {exc}") from None
-    return parse_scene(text, str(path))
+    return parse_scene_text(text, str(path))
 
 
 def key_table_markdown() -> str:

@@ -7,7 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pipeline.cli import default_out, run_command
+from pipeline.cli import run_command
+from pipeline.io.layout import default_out
 from pipeline.scene import SceneError, load_scene
 
 from .errors import RenderError

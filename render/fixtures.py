@@ -9,11 +9,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from pipeline.exrio import write_exr
-from pipeline.fileio import write_json
-from pipeline.plyio import write_ply
+from pipeline.io.exr import write_exr
+from pipeline.io.atomic import write_json
+from pipeline.io.layout import Layout
+from pipeline.io.ply import write_ply
 
-from .inputs import sim_mesh_path, tex_dir
 
 AlphaFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 # Fraction of the sheet width that each ribbon of the torn fixture covers.
@@ -59,12 +59,12 @@ def teeth_alpha(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def write_flat_fixture(out: str | Path, scene: Any, step: int = 0) -> None:
-    """A whole flat sheet at `step`: sim PLY plus a manifest with no ribbons."""
-    out = Path(out)
-    _write_sheet(sim_mesh_path(out, step), scene, [(0.0, scene.sheet.width)])
-    write_json(tex_dir(out, step) / "manifest.json",
-               {"step": step, "scene_digest": scene.digest, "texel_size": 0.0, "fringe_width": 0.0,
-                "sheet": None, "ribbons": []})
+    """A whole flat sheet at `step`: a texture set of `sheet.ply` and a manifest with no ribbons."""
+    layout = Layout(out)
+    _write_sheet(layout.tex_step(step) / "sheet.ply", scene, [(0.0, scene.sheet.width)])
+    write_json(layout.manifest(step),
+               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": 0.0, "fringe_width": 0.0,
+                "sheet": "sheet.ply", "ribbons": []})
 
 
 def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaFn = teeth_alpha,
@@ -73,12 +73,11 @@ def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaF
     and one ribbon per side filling its half of the band, u = y / H along the tear, v from 0 at
     the sheet side to 1 at the tear. Alpha maps are `alpha(u, v)` at texel centres (or one
     function per side from `alpha_per_side`)."""
-    out = Path(out)
+    layout = Layout(out)
     w, h = scene.sheet.width, scene.sheet.height
     g = RIBBON_FRACTION * w
     mid = w / 2
-    folder = tex_dir(out, step)
-    _write_sheet(sim_mesh_path(out, step), scene, [(0.0, w)])
+    folder = layout.tex_step(step)
     _write_sheet(folder / "sheet.ply", scene, [(0.0, mid - g), (mid + g, w)])
     nu, nv = RIBBON_TEXELS
     uc, vc = np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nv) + 0.5) / nv)  # (nv, nu), row 0 ↔ v ≈ 0
@@ -94,6 +93,6 @@ def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaF
         write_exr(folder / f"{name}.exr", {"Y": np.asarray(fn(uc, vc), dtype=np.float32)})
         ribbons.append({"crack": 0, "side": side, "mesh": f"{name}.ply", "alpha": f"{name}.exr",
                         "texels": [nu, nv], "s_range": [0.0, h]})
-    write_json(folder / "manifest.json",
-               {"step": step, "scene_digest": scene.digest, "texel_size": h / nu, "fringe_width": g,
+    write_json(layout.manifest(step),
+               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu, "fringe_width": g,
                 "sheet": "sheet.ply", "ribbons": ribbons})

@@ -10,7 +10,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from pipeline.exrio import write_exr
+from pipeline.io.exr import write_exr
+from pipeline.io.layout import Layout
 
 from .assemble import camera, scene_dict
 from .inputs import read_step
@@ -43,10 +44,6 @@ class FrameStats:
     @property
     def samples_per_s(self) -> float:
         return self.samples / self.render_s if self.render_s > 0 else float("inf")
-
-
-def frame_path(out: str | Path, step: int) -> Path:
-    return Path(out) / "frames" / f"frame_{step:04d}.exr"
 
 
 def frame_header(scene: Any, variant: str, spp: int, step: int, preview: bool) -> dict[str, str]:
@@ -100,7 +97,7 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     t0 = time.perf_counter()
     variant = choose_variant(variant, env={}, log=log) if variant else choose_variant(scene.render.variant, log=log)
     t1 = time.perf_counter()
-    inputs = read_step(out, step, scene.digest)
+    inputs = read_step(out, step, scene.stage_digest("texture"))
     t2 = time.perf_counter()
     mi_scene = mi.load_dict(scene_dict(scene, inputs, preview))
     cam = camera(scene, preview)
@@ -109,7 +106,7 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
         f"({len(inputs.ribbons)} ribbon(s))")
     rgba = render_image(mi_scene, scene.simulation.seed, cam.spp, log)
     t4 = time.perf_counter()
-    dest = Path(dest) if dest is not None else frame_path(out, step)
+    dest = Path(dest) if dest is not None else Layout(out).frame(step)
     write_exr(dest, {c: rgba[:, :, i] for i, c in enumerate("RGBA")},
               frame_header(scene, variant, cam.spp, step, preview))
     t5 = time.perf_counter()

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from pipeline.exrio import ExrError, read_exr
+from pipeline.io.exr import ExrError, read_exr
 
 from .errors import RenderError
 

@@ -1,6 +1,6 @@
-"""Reading one step's render inputs from the build folder: the sheet mesh (the texture stage's
-`sheet.ply` when it made one, else the simulation's `sim/step_NNNN.ply`) and the torn-edge ribbons
-with their alpha maps, as listed by `tex/step_NNNN/manifest.json`. No Mitsuba here: plain arrays."""
+"""Reading one step's render inputs from the build folder: the texture set `tex/step_NNNN/` as its
+`manifest.json` lists it — the sheet mesh and the torn-edge ribbons with their alpha maps — and
+nothing else (the render stage never reads `sim/`). No Mitsuba here: plain arrays."""
 from __future__ import annotations
 
 import json
@@ -9,8 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.exrio import ExrError, read_exr
-from pipeline.plyio import PlyError, read_ply
+from pipeline.io.exr import ExrError, read_exr
+from pipeline.io.layout import Layout
+from pipeline.io.ply import PlyError, read_ply
 
 from .errors import RenderError
 
@@ -43,14 +44,6 @@ class StepInputs:
     sheet: MeshData
     ribbons: tuple[Ribbon, ...]
     files: tuple[str, ...]
-
-
-def sim_mesh_path(out: Path, step: int) -> Path:
-    return Path(out) / "sim" / f"step_{step:04d}.ply"
-
-
-def tex_dir(out: Path, step: int) -> Path:
-    return Path(out) / "tex" / f"step_{step:04d}"
 
 
 def read_mesh(path: Path, name: str) -> MeshData:
@@ -106,10 +99,10 @@ def _manifest_entry(path: Path, entry: object, i: int) -> tuple[int, int, str, s
 
 
 def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> StepInputs:
-    """Read step `step` from build folder `out`. With `scene_digest`, a texture set baked from
-    another version of the scene file is an error (stale inputs)."""
-    folder = tex_dir(Path(out), step)
-    manifest_path = folder / "manifest.json"
+    """Read step `step` from build folder `out`. With `scene_digest` (the scene's texture-stage
+    digest), a texture set baked from another version of those sections is an error (stale inputs)."""
+    layout = Layout(out)
+    folder, manifest_path = layout.tex_step(step), layout.manifest(step)
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -126,7 +119,10 @@ def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> St
                           "(scene_digest differs); re-run the texture stage")
     files = [str(manifest_path)]
     sheet_name = manifest.get("sheet")
-    sheet_path = folder / sheet_name if sheet_name else sim_mesh_path(Path(out), step)
+    if not isinstance(sheet_name, str) or not sheet_name:
+        raise RenderError(f"{manifest_path}: sheet = {sheet_name!r}, expected the file name of the sheet mesh "
+                          "(a texture set of an older version: re-run the texture stage)")
+    sheet_path = folder / sheet_name
     sheet = read_mesh(sheet_path, "sheet")
     files.append(str(sheet_path))
     ribbons = []

@@ -13,7 +13,8 @@ from typing import Callable
 import numpy as np
 from PIL import Image, ImageDraw
 
-from pipeline.fileio import write_bytes
+from pipeline.io.atomic import write_bytes
+from pipeline.io.layout import Layout
 
 from .errors import RenderError
 from .imagediff import read_rgba
@@ -52,11 +53,11 @@ def contact_sheet(images: list[Image.Image], labels: list[str]) -> Image.Image:
 
 def write_previews(out: str | Path, exposure: float = 0.0, log: Callable[[str], None] = print) -> list[Path]:
     """Write the PNGs, contact sheet and GIF of every OUT/frames/frame_NNNN.exr; returns the paths."""
-    out = Path(out)
-    frames = sorted((out / "frames").glob("frame_[0-9][0-9][0-9][0-9].exr"))
+    layout = Layout(out)
+    frames = layout.frames()
     if not frames:
-        raise RenderError(f"{out / 'frames'}: no frame_NNNN.exr to preview; render frames first")
-    folder = out / "preview"
+        raise RenderError(f"{layout.frames_dir}: no frame_NNNN.exr to preview; render frames first")
+    folder = layout.preview_dir
     images, labels, written = [], [], []
     for path in frames:
         rgba, _ = read_rgba(path)

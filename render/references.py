@@ -11,7 +11,7 @@ from typing import Any, Callable
 import numpy as np
 import OpenEXR
 
-from pipeline.fileio import atomic_path
+from pipeline.io.atomic import atomic_path
 from pipeline.scene import load_scene
 
 from .fixtures import write_flat_fixture, write_torn_fixture

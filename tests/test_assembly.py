@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from pipeline.assembly import lower_matrix, lower_pattern, natural_positions
-from pipeline.fem import element_matrices, stiffness_matrix
-from pipeline.mesh import jittered_mesh
+from pipeline.sim.assembly import lower_matrix, lower_pattern, natural_positions
+from pipeline.sim.fem import element_matrices, stiffness_matrix
+from pipeline.sim.mesh import jittered_mesh
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 
@@ -48,8 +48,8 @@ def test_a_free_node_outside_every_element_is_an_error():
 def test_pattern_updated_across_breaks_assembles_the_same_matrix(model):
     """A pattern carried across breaks (append-only update) gives the matrix of a fresh build: the
     same values, on a superset of its structure (removed couplings stay as explicit zeros)."""
-    from pipeline.assembly import update_pattern
-    from pipeline.remesh import break_node
+    from pipeline.sim.assembly import update_pattern
+    from pipeline.sim.remesh import break_node
 
     rng = np.random.default_rng(3)
     mesh = jittered_mesh(0.3, 0.2, 12, 0.3, rng)

@@ -17,7 +17,7 @@ import pytest
 
 from farm import jobs, openjd, settings, slurm
 from farm.settings import FarmError, FarmSettings
-from pipeline.exrio import read_exr
+from pipeline.io.exr import read_exr
 from pipeline.scene import load_scene
 from tests.farm_helpers import (FAKE_JOB, FRAMES, ROOT, SCENE, explain, farm_env, frame_bytes, frame_path,
                                 local_frames, run_farm)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fem import (assemble, bar_stiffness, element_stress, stiffness_matrix,
+from pipeline.sim.fem import (assemble, bar_stiffness, element_stress, stiffness_matrix,
                           truss_stiffness)
-from pipeline.mesh import boundary_half_edges, grid_mesh, jittered_mesh
-from pipeline.solver import solve_static
+from pipeline.sim.mesh import boundary_half_edges, grid_mesh, jittered_mesh
+from pipeline.sim.solver import solve_static
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 
@@ -101,7 +101,7 @@ def test_reactions_cancel_applied_loads(model):
 
 
 def test_free_system_equals_the_sliced_global_matrix():
-    from pipeline.fem import cst_stiffness, free_system
+    from pipeline.sim.fem import cst_stiffness, free_system
 
     mesh = jittered_mesh(0.3, 0.2, 8, 0.3, np.random.default_rng(2))
     Ke, dofs = cst_stiffness(mesh.rest, mesh.tris, E, NU, T)
@@ -119,8 +119,8 @@ def test_free_system_equals_the_sliced_global_matrix():
 def test_cst_stiffness_equals_bt_d_b_t_area_and_stress_equals_d_b_u():
     """The component-wise kernels equal the matrix definitions Kₑ = Bᵀ D B t A and σ = D B uₑ,
     for an orthotropic law with a stiffness factor per element."""
-    from pipeline.fem import cst_stiffness, element_stress, shape_gradients, strain_displacement
-    from pipeline.material import orthotropic_law
+    from pipeline.sim.fem import cst_stiffness, element_stress, shape_gradients, strain_displacement
+    from pipeline.sim.material import orthotropic_law
     from pipeline.scene import Material
 
     rng = np.random.default_rng(4)

@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.fem import element_stress, stiffness_matrix
-from pipeline.fracture import (barycentric_matrices, nodal_forces, outer_over_norm, principal_max,
+from pipeline.sim.fem import element_stress, stiffness_matrix
+from pipeline.sim.fracture import (barycentric_matrices, nodal_forces, outer_over_norm, principal_max,
                                select_break, separation_tensor, split_stress)
-from pipeline.mesh import boundary_half_edges, jittered_mesh, signed_areas
-from pipeline.solver import solve_static
+from pipeline.sim.mesh import boundary_half_edges, jittered_mesh, signed_areas
+from pipeline.sim.solver import solve_static
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.exrio import ExrError, read_exr, write_exr
-from pipeline.plyio import PlyError, ply_bytes, read_ply, write_ply
+from pipeline.io.exr import ExrError, read_exr, write_exr
+from pipeline.io.ply import PlyError, ply_bytes, read_ply, write_ply
 
 
 def test_ply_round_trip_keeps_fields_dtypes_and_faces(tmp_path):
@@ -55,7 +55,7 @@ def test_missing_or_broken_exr_is_an_exr_error(tmp_path):
 def test_record_json_is_the_same_data_one_line_per_crack():
     import json
 
-    from pipeline.fileio import record_json
+    from pipeline.io.atomic import record_json
 
     record = {"step": 3, "cracks": [{"id": 0, "sides": [[1, 2], [3, 4]]}, {"id": 1, "sides": []}],
               "sheet": [0.297, 0.21], "empty": []}

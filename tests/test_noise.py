@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pipeline.noise import PERLIN_BOUND, noise_table, octaves_kept, perlin, turbulence, turbulence_grid
+from pipeline.texture.noise import PERLIN_BOUND, noise_table, octaves_kept, perlin, turbulence, turbulence_grid
 
 
 def test_perlin_is_zero_at_lattice_points():

@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import convergence as cv
-from pipeline import simulate as sim
-from pipeline.fracture import select_break, select_breaks, toughness_principal
-from pipeline.mesh import mesh_problems
-from pipeline.scene import parse_scene
+from pipeline.sim import convergence as cv
+from pipeline.sim import simulate as sim
+from pipeline.sim.fracture import select_break, select_breaks, toughness_principal
+from pipeline.sim.mesh import mesh_problems
+from pipeline.scene import parse_scene_text
+from pipeline.sim.stage import Step, step_files
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_TEXT = (ROOT / "scenes" / "default.toml").read_text()
@@ -22,7 +23,7 @@ DEFAULT_TEXT = (ROOT / "scenes" / "default.toml").read_text()
 def scene_with(material: str = "", simulation: str = "", text: str = DEFAULT_TEXT, name: str = "t.toml"):
     """The default scene with extra `[material]` and `[simulation]` lines."""
     text = text.replace('model = "cst"', 'model = "cst"\n' + material).replace("seed = 1", "seed = 1\n" + simulation)
-    return parse_scene(text, name)
+    return parse_scene_text(text, name)
 
 
 def run_steps(scene, steps: int):
@@ -60,8 +61,8 @@ def test_formation_zero_and_stiffness_ratio_one_reproduce_the_isotropic_result_b
         assert (x.broken is None) == (y.broken is None)
         assert x.zeta_max.tobytes() == y.zeta_max.tobytes() and x.sigma_max.tobytes() == y.sigma_max.tobytes()
     assert a.mesh.pos.tobytes() == b.mesh.pos.tobytes() and a.mesh.tris.tobytes() == b.mesh.tris.tobytes()
-    fa = sim.step_files(plain, a, ra[-1])
-    fb = sim.step_files(explicit, b, rb[-1])
+    fa = step_files(plain, Step(12, a, ra[-1], {}))
+    fb = step_files(explicit, Step(12, b, rb[-1], {}))
     assert fa["step_0012.ply"] == fb["step_0012.ply"]
 
 
@@ -129,7 +130,7 @@ def test_ramped_load_breaks_nothing_until_it_is_large_enough():
     _, (first, *_) = run_steps(full, 1)
     tau = full.material.toughness
     threshold = tau / first.zeta_max.max()  # ζ is linear in the load on the unbroken sheet
-    ramp = parse_scene(DEFAULT_TEXT.replace("force = [-20.0, 0.0]", "force = [-20.0, 0.0]\nkeys = [[0, 0.0], [20, 1.0]]")
+    ramp = parse_scene_text(DEFAULT_TEXT.replace("force = [-20.0, 0.0]", "force = [-20.0, 0.0]\nkeys = [[0, 0.0], [20, 1.0]]")
                        .replace("force = [20.0, 0.0]", "force = [20.0, 0.0]\nkeys = [[0, 0.0], [20, 1.0]]"), "ramp.toml")
     _, reports = run_steps(ramp, 20)
     first_break = next(r.step for r in reports if r.broken)
@@ -144,7 +145,7 @@ def test_moving_grips_tear_the_sheet_like_forces():
                                 "[[loads.grip]]\nat = [0.136, 0.210]\ndisplacement = [-2.0e-4, 0.0]")
     text = text.replace("[[loads.force]]\nat = [0.161, 0.210]\nforce = [20.0, 0.0]",
                         "[[loads.grip]]\nat = [0.161, 0.210]\ndisplacement = [2.0e-4, 0.0]\nkeys = [[0, 1.0], [100, 1.0]]")
-    scene = parse_scene(text, "grip.toml")
+    scene = parse_scene_text(text, "grip.toml")
     state0 = sim.initial_state(scene)
     g = np.flatnonzero(state0.grip >= 0)
     state, reports = run_steps(scene, 15)

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.fem import element_stress, plane_stress_matrix, stiffness_matrix, truss_stiffness
-from pipeline.material import Orthotropic, orthotropic_law
-from pipeline.mesh import grid_mesh, jittered_mesh
+from pipeline.sim.fem import element_stress, plane_stress_matrix, stiffness_matrix, truss_stiffness
+from pipeline.sim.material import Orthotropic, orthotropic_law
+from pipeline.sim.mesh import grid_mesh, jittered_mesh
 from pipeline.scene import Material
-from pipeline.solver import solve_static
+from pipeline.sim.solver import solve_static
 from tests.test_fem import _tension_loads
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4

@@ -5,14 +5,14 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.scene import SceneError, parse_scene
+from pipeline.scene import SceneError, parse_scene_text
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_TEXT = (ROOT / "scenes" / "default.toml").read_text()
 
 
 def test_new_keys_default_to_the_papers_method():
-    s = parse_scene(DEFAULT_TEXT, "scenes/default.toml")
+    s = parse_scene_text(DEFAULT_TEXT, "scenes/default.toml")
     m = s.material
     assert (m.fibre_angle, m.stiffness_ratio, m.toughness_ratio, m.formation_amplitude) == (0.0, 1.0, 1.0, 0.0)
     assert m.criterion == "paper" and s.simulation.max_breaks_per_step == 1
@@ -44,7 +44,7 @@ def test_bad_physics_value_names_file_key_and_expectation(edit, key, expected):
     text = DEFAULT_TEXT.replace(*edit, 1)
     assert text != DEFAULT_TEXT
     with pytest.raises(SceneError) as exc:
-        parse_scene(text, "scenes/x.toml")
+        parse_scene_text(text, "scenes/x.toml")
     msg = str(exc.value)
     assert msg.startswith("scenes/x.toml: ") and key in msg and expected in msg and "\n" not in msg
 
@@ -52,7 +52,7 @@ def test_bad_physics_value_names_file_key_and_expectation(edit, key, expected):
 def test_grips_count_as_anchors():
     text = DEFAULT_TEXT.replace("[[loads.fixed]]\nat = [0.198, 0.0]\n", "[[loads.grip]]\nat = [0.198, 0.0]\n"
                                 "displacement = [0.0, -1e-4]\n", 1)
-    assert len(parse_scene(text, "g.toml").loads.grip) == 1
+    assert len(parse_scene_text(text, "g.toml").loads.grip) == 1
     none = text.replace("[[loads.fixed]]\nat = [0.099, 0.0]\n", "", 1)
     with pytest.raises(SceneError, match=r"1 fixed point\(s\)|0 fixed point\(s\) and 1 grip"):
-        parse_scene(none, "g.toml")
+        parse_scene_text(none, "g.toml")

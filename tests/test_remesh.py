@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.mesh import (Mesh, boundary_half_edges, components, grid_mesh, jittered_mesh, make_mesh,
+from pipeline.sim.mesh import (Mesh, boundary_half_edges, components, grid_mesh, jittered_mesh, make_mesh,
                            mesh_problems, signed_areas)
-from pipeline.remesh import break_node
+from pipeline.sim.remesh import break_node
 from pipeline.tolerances import TOL
 
 
@@ -156,7 +156,7 @@ def test_crack_meeting_another_crack_joins_it_at_a_vertex():
 def test_breaks_leave_the_earlier_mesh_and_its_incidence_unchanged():
     """The persistent mesh: a break shares storage with the mesh it came from, which keeps its
     arrays; the carried vertex incidence and group sizes equal a fresh build after every break."""
-    from pipeline.mesh import Topology, jittered_mesh
+    from pipeline.sim.mesh import Topology, jittered_mesh
 
     m0 = jittered_mesh(0.3, 0.2, 14, 0.3, np.random.default_rng(5))
     before = [a.copy() for a in (m0.rest, m0.pos, m0.tris, m0.origin)]
@@ -184,8 +184,8 @@ def test_breaks_leave_the_earlier_mesh_and_its_incidence_unchanged():
 
 
 def test_a_vertex_that_outgrows_its_incidence_slots_gets_a_rebuilt_incidence():
-    from pipeline.mesh import Mesh, Topology, grid_mesh
-    from pipeline.rows import Rows
+    from pipeline.sim.mesh import Mesh, Topology, grid_mesh
+    from pipeline.sim.rows import Rows
 
     m = grid_mesh(0.3, 0.2, 8)
     full = Topology.build(m.tris, m.origin, m.n_nodes)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import SCENES, scene_with
-from pipeline.exrio import read_exr
+from pipeline.io.exr import read_exr
 from render.fixtures import write_torn_fixture
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,12 +89,12 @@ def test_killed_render_leaves_no_exr(variant, tmp_path):
     long_scene.write_text((SCENES / "ref_flat.toml").read_text().replace("spp = 32", "spp = 4096")
                           .replace("width = 64", "width = 320").replace("height = 48", "height = 240"))
     from pipeline.scene import load_scene
-    from pipeline.fileio import write_json
+    from pipeline.io.atomic import write_json
     import json
 
     manifest = tmp_path / "tex" / "step_0000" / "manifest.json"
     m = json.loads(manifest.read_text())
-    m["scene_digest"] = load_scene(long_scene).digest
+    m["scene_digest"] = load_scene(long_scene).stage_digest("texture")
     write_json(manifest, m)
     env = dict(os.environ, TEARSHEET_VARIANT=variant)
     proc = subprocess.Popen([sys.executable, "-m", "render", "frame", str(long_scene), "--step", "0",

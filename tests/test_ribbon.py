@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import shapely
 
-from pipeline import ribbon as rb
+from pipeline.texture import ribbon as rb
 from pipeline.tolerances import TOL
 
 W = 2e-3  # fringe width (m)

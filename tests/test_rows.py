@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline import rows as rows_mod
-from pipeline.rows import Rows
+from pipeline.sim import rows as rows_mod
+from pipeline.sim.rows import Rows
 
 
 @pytest.fixture(autouse=True)

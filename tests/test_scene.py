@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from pipeline.scene import SECTIONS, SceneError, key_table_markdown, load_scene, parse_scene
+from pipeline.scene import SECTIONS, SceneError, key_table_markdown, load_scene, parse_scene_text
 from tests.conftest import MINIMAL_SCENE, ROOT
 
 
@@ -33,7 +33,7 @@ def test_default_scene_loads_with_defaults_filled_in():
 def test_bad_value_names_file_key_and_expectation(edit, key, expected):
     text = MINIMAL_SCENE.replace(*edit, 1)
     with pytest.raises(SceneError) as exc:
-        parse_scene(text, "scenes/x.toml")
+        parse_scene_text(text, "scenes/x.toml")
     msg = str(exc.value)
     assert msg.startswith("scenes/x.toml: ")
     assert key in msg and expected in msg
@@ -42,19 +42,19 @@ def test_bad_value_names_file_key_and_expectation(edit, key, expected):
 
 def test_unknown_section_is_an_error():
     with pytest.raises(SceneError, match=r"\[lighting\]: unknown section"):
-        parse_scene(MINIMAL_SCENE + "\n[lighting]\nx = 1\n", "s.toml")
+        parse_scene_text(MINIMAL_SCENE + "\n[lighting]\nx = 1\n", "s.toml")
 
 
 def test_too_few_fixed_points_is_an_error():
     text = MINIMAL_SCENE.replace("[[loads.fixed]]\nat = [0.15, 0.0]\n", "", 1)
     with pytest.raises(SceneError, match=r"\[\[loads.fixed\]\]: 1 fixed point\(s\), expected at least 2"):
-        parse_scene(text, "s.toml")
+        parse_scene_text(text, "s.toml")
 
 
 def test_reflectance_plus_transmittance_above_one_is_an_error():
     text = MINIMAL_SCENE + "\n[render]\nreflectance = [0.9, 0.9, 0.9]\ntransmittance = [0.2, 0.05, 0.05]\n"
     with pytest.raises(SceneError, match=r"\[render\].transmittance.*reflectance \+ transmittance ≤ 1"):
-        parse_scene(text, "s.toml")
+        parse_scene_text(text, "s.toml")
 
 
 def test_key_table_lists_every_declared_key():
@@ -94,14 +94,14 @@ def test_missing_scene_file_is_one_line(cli, tmp_path):
 
 
 def test_digest_ignores_layout_comments_and_farm_settings_but_not_content():
-    base = parse_scene(MINIMAL_SCENE, "a.toml").digest
-    assert parse_scene("# a comment\n" + MINIMAL_SCENE.replace("width = 0.2", "width   =   0.2"), "b.toml").digest == base
-    assert parse_scene(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 4\npartition = \"gpu\"\n", "c.toml").digest == base
-    assert parse_scene(MINIMAL_SCENE.replace("seed = 7", "seed = 8"), "d.toml").digest != base
+    base = parse_scene_text(MINIMAL_SCENE, "a.toml").digest
+    assert parse_scene_text("# a comment\n" + MINIMAL_SCENE.replace("width = 0.2", "width   =   0.2"), "b.toml").digest == base
+    assert parse_scene_text(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 4\npartition = \"gpu\"\n", "c.toml").digest == base
+    assert parse_scene_text(MINIMAL_SCENE.replace("seed = 7", "seed = 8"), "d.toml").digest != base
 
 
 def test_farm_section_is_validated():
     with pytest.raises(SceneError, match=r"\[farm\].cpus_per_task = 0, expected 1 ≤ cpus_per_task"):
-        parse_scene(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 0\n", "s.toml")
-    scene = parse_scene(MINIMAL_SCENE + "\n[farm]\nretries = 2\n", "s.toml")
+        parse_scene_text(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 0\n", "s.toml")
+    scene = parse_scene_text(MINIMAL_SCENE + "\n[farm]\nretries = 2\n", "s.toml")
     assert scene.farm.retries == 2 and scene.farm.cpus_per_task == 1

@@ -6,11 +6,12 @@ import json
 import numpy as np
 import pytest
 
-from pipeline import simulate as sim
-from pipeline.cracks import sides
-from pipeline.mesh import components, mesh_problems, signed_areas
-from pipeline.plyio import read_ply
-from pipeline.scene import load_scene, parse_scene
+from pipeline.sim import simulate as sim
+from pipeline.sim.cracks import sides
+from pipeline.sim.mesh import components, mesh_problems, signed_areas
+from pipeline.io.ply import read_ply
+from pipeline.scene import load_scene, parse_scene_text
+from pipeline.sim.stage import run
 from tests.conftest import MINIMAL_SCENE, ROOT
 
 DEFAULT = ROOT / "scenes" / "default.toml"
@@ -107,7 +108,7 @@ def test_crack_records_are_consistent_and_stable_across_steps(default_run):
 def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
     text = DEFAULT.read_text().replace('mesh = "grid"', f'mesh = "{mesh_kind}"').replace(
         'model = "cst"', f'model = "{model}"').replace("seed = 1", f"seed = {seed}").replace("steps = 40", "steps = 30")
-    scene = parse_scene(text, "variant.toml")
+    scene = parse_scene_text(text, "variant.toml")
     state = sim.initial_state(scene)
     area0 = signed_areas(state.mesh.rest, state.mesh.tris).sum()
     breaks = 0
@@ -126,7 +127,7 @@ def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
 
 
 def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
-    scene = parse_scene(MINIMAL_SCENE.replace("steps = 3", "steps = 25"), "mini.toml")
+    scene = parse_scene_text(MINIMAL_SCENE.replace("steps = 3", "steps = 25"), "mini.toml")
     lines = []
     state = sim.initial_state(scene)
     held_seen = False
@@ -138,7 +139,7 @@ def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
         assert np.array_equal(state.with_held().held, fresh) and state.with_held().held_pieces == count
     n_pieces, _ = components(state.mesh.n_nodes, state.mesh.tris)
     assert n_pieces >= 2 and held_seen
-    sim.run(scene, tmp_path, log=lines.append)
+    run(scene, tmp_path, log=lines.append)
     assert any("holding" in line and "loose piece" in line for line in lines)
 
 
@@ -154,7 +155,7 @@ def test_step_ply_reads_in_trimesh(default_run):
 
 
 def test_outputs_have_ordinary_file_permissions(default_run):
-    from pipeline.fileio import FILE_MODE
+    from pipeline.io.atomic import FILE_MODE
 
     (out, _), _ = default_run
     for p in (out / "sim").iterdir():
@@ -162,14 +163,14 @@ def test_outputs_have_ordinary_file_permissions(default_run):
 
 
 def test_keeping_freed_blocks_changes_no_result(tmp_path):
-    """The allocator tuning of `python -m pipeline simulate` (pipeline.heap) gives the same bytes."""
+    """The allocator tuning of `python -m pipeline simulate` (pipeline.sim.heap) gives the same bytes."""
     import subprocess
     import sys
 
     scene = tmp_path / "s.toml"
     scene.write_text(MINIMAL_SCENE)
-    code = ("import sys; from pipeline.heap import keep_freed_blocks; from pipeline.scene import load_scene; "
-            "from pipeline.simulate import run; tune = sys.argv[1] == '1'; "
+    code = ("import sys; from pipeline.sim.heap import keep_freed_blocks; from pipeline.scene import load_scene; "
+            "from pipeline.sim.stage import run; tune = sys.argv[1] == '1'; "
             "assert keep_freed_blocks() if tune else True; run(load_scene(sys.argv[2]), sys.argv[3], log=lambda s: None)")
     outs = []
     for tune in ("0", "1"):

@@ -8,10 +8,10 @@ import numpy as np
 import scipy.sparse as sp
 import pytest
 
-from pipeline import solver
-from pipeline.fem import stiffness_matrix
-from pipeline.mesh import jittered_mesh
-from pipeline.remesh import break_node
+from pipeline.sim import solver
+from pipeline.sim.fem import stiffness_matrix
+from pipeline.sim.mesh import jittered_mesh
+from pipeline.sim.remesh import break_node
 
 E, NU, T = 4.0e9, 0.3, 1.0e-4
 
@@ -116,7 +116,7 @@ def test_indefinite_matrix_falls_back_to_pivoted_lu(simplicial, monkeypatch):
 
 @pytest.mark.parametrize("method", ["splu", "cholmod", "pcg"])
 def test_lower_triangle_system_gives_the_same_solution(meshes, method):
-    from pipeline.fem import cst_stiffness, free_system
+    from pipeline.sim.fem import cst_stiffness, free_system
 
     m0, _ = meshes
     Ke, dofs = cst_stiffness(m0.pos, m0.tris, E, NU, T)
@@ -134,7 +134,7 @@ def test_lower_triangle_system_gives_the_same_solution(meshes, method):
 
 
 def _element_problem(mesh, model="cst"):
-    from pipeline.fem import element_matrices
+    from pipeline.sim.fem import element_matrices
 
     Ke, dofs = element_matrices(mesh.pos, mesh.tris, model, E, NU, T)
     _, f, prescribed = _problem(mesh)
@@ -144,7 +144,7 @@ def _element_problem(mesh, model="cst"):
 @pytest.mark.parametrize("method", ["splu", "cholmod", "pcg"])
 @pytest.mark.parametrize("model", ["cst", "truss"])
 def test_element_solve_matches_the_reference_across_a_remesh(meshes, method, model):
-    from pipeline.fem import stiffness_matrix
+    from pipeline.sim.fem import stiffness_matrix
 
     cache = None
     for step, mesh in enumerate(meshes):
@@ -178,7 +178,7 @@ def test_element_solve_reuses_pattern_and_analysis_for_an_unchanged_topology(mes
 def test_element_solve_of_an_indefinite_matrix_falls_back_to_pivoted_lu():
     if not solver.cholmod_available():
         pytest.skip("scikit-sparse is not installed (make setup installs it)")
-    from pipeline.fem import assemble
+    from pipeline.sim.fem import assemble
 
     mesh = jittered_mesh(0.3, 0.2, 40, 0.3, np.random.default_rng(1))
     Ke, dofs, f, free_nodes = _element_problem(mesh)

@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 import shapely
 
-from pipeline import texture as tx
-from pipeline.exrio import read_exr
-from pipeline.plyio import read_ply
+from pipeline.texture import CrackLine, StepMesh, bake, bake_step, read_step
+from pipeline.texture.inputs import parse_crack_record
+from pipeline.texture.ribbons import bake_crack
+from pipeline.io.exr import read_exr
+from pipeline.io.ply import read_ply
 from pipeline.scene import SceneError, load_scene
-from pipeline.simulate import run
+from pipeline.sim.stage import run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,10 +40,10 @@ def last_step(scene):
 
 def baked(sim, step, zero_gap=False):
     scene, out = sim
-    mesh, cracks = tx.read_step(scene, out, step)
+    mesh, cracks = read_step(scene, out, step)
     if zero_gap:
-        mesh = tx.StepMesh(rest=mesh.rest, pos=np.c_[mesh.rest, np.zeros(len(mesh.rest))], tris=mesh.tris)
-    return mesh, cracks, tx.bake(scene, mesh, cracks, step)
+        mesh = StepMesh(rest=mesh.rest, pos=np.c_[mesh.rest, np.zeros(len(mesh.rest))], tris=mesh.tris)
+    return mesh, cracks, bake(scene, mesh, cracks, step)
 
 
 def tri_area(rest, faces):
@@ -179,9 +181,9 @@ def test_crafted_growth_at_both_ends_keeps_old_texels(sim):
     mesh, cracks, _ = baked(sim, last_step(scene))
     c = max(cracks, key=lambda c: len(c.s))
     assert len(c.s) >= 5
-    short = tx.CrackLine(id=c.id, s=c.s[1:-1], rest=c.rest[1:-1], sides=c.sides[:, 1:-1],
+    short = CrackLine(id=c.id, s=c.s[1:-1], rest=c.rest[1:-1], sides=c.sides[:, 1:-1],
                          edges=c.edges[:, 1:-1], tips=(True, True))
-    full, part = tx.bake_crack(c, mesh, scene), tx.bake_crack(short, mesh, scene)
+    full, part = bake_crack(c, mesh, scene), bake_crack(short, mesh, scene)
     ts = scene.texture.texel_size
     for side in (0, 1):
         a, b = part.sides[side], full.sides[side]
@@ -209,22 +211,28 @@ def test_crack_of_length_l_has_about_l_over_texel_size_texels(sim):
             assert np.all((r.uv[:, 0] >= 0) & (r.uv[:, 0] <= 1))
 
 
-def test_step_without_cracks_writes_an_empty_manifest(sim, tmp_path):
+def test_step_without_cracks_writes_the_step_mesh_as_the_sheet(sim, tmp_path):
+    """The render stage reads only the texture set: without cracks its sheet is the step mesh."""
     scene, out = sim
-    ts = tx.bake_step(scene, out, 0, log=lambda s: None)
-    assert ts.cracks == () and ts.sheet is None
+    ts = bake_step(scene, out, 0, log=lambda s: None)
+    assert ts.cracks == () and ts.sheet.clipped == 0
     m = json.loads((out / "tex" / "step_0000" / "manifest.json").read_text())
-    assert m["ribbons"] == [] and m["sheet"] is None and m["step"] == 0
-    assert sorted(p.name for p in (out / "tex" / "step_0000").iterdir()) == ["manifest.json"]
+    assert m["ribbons"] == [] and m["sheet"] == "sheet.ply" and m["step"] == 0
+    assert sorted(p.name for p in (out / "tex" / "step_0000").iterdir()) == ["manifest.json", "sheet.ply"]
+    sheet, faces = read_ply(out / "tex" / "step_0000" / "sheet.ply")
+    step, step_faces = read_ply(out / "sim" / "step_0000.ply")
+    assert np.array_equal(faces, step_faces)
+    for k in ("x", "y", "z", "u", "v"):
+        assert sheet[k].tobytes() == step[k].tobytes(), k
 
 
 def test_bake_is_deterministic_bytes(sim, tmp_path):
     scene, out = sim
     k = last_step(scene)
-    tx.bake_step(scene, out, k, log=lambda s: None)
+    bake_step(scene, out, k, log=lambda s: None)
     folder = out / "tex" / f"step_{k:04d}"
     first = {p.name: p.read_bytes() for p in folder.iterdir()}
-    tx.bake_step(scene, out, k, log=lambda s: None)  # replaces the folder
+    bake_step(scene, out, k, log=lambda s: None)  # replaces the folder
     assert {p.name: p.read_bytes() for p in folder.iterdir()} == first
     assert not [p for p in folder.parent.iterdir() if p.name.startswith(".")]
 
@@ -232,7 +240,7 @@ def test_bake_is_deterministic_bytes(sim, tmp_path):
 def test_cracks_file_that_disagrees_with_the_mesh_is_a_scene_error(sim):
     scene, out = sim
     k = last_step(scene)
-    mesh, _ = tx.read_step(scene, out, k)
+    mesh, _ = read_step(scene, out, k)
     record = json.loads((out / "sim" / f"step_{k:04d}.cracks.json").read_text())
     n = len(mesh.rest)
 
@@ -249,7 +257,7 @@ def test_cracks_file_that_disagrees_with_the_mesh_is_a_scene_error(sim):
     }
     for expected, edit in cases.items():
         with pytest.raises(SceneError, match=expected):
-            tx.parse_crack_record(broken(edit), "x.json", scene, k, mesh)
+            parse_crack_record(broken(edit), "x.json", scene, k, mesh)
 
 
 # --- the command line -------------------------------------------------------------------------
@@ -266,7 +274,7 @@ def test_cli_smoke_on_the_default_scene(sim):
     assert res.returncode == 0, res.stderr
     folder = out / "tex" / f"step_{k:04d}"
     m = json.loads((folder / "manifest.json").read_text())
-    assert m["step"] == k and m["scene_digest"] == scene.digest and m["sheet"] == "sheet.ply"
+    assert m["step"] == k and m["scene_digest"] == scene.stage_digest("texture") and m["sheet"] == "sheet.ply"
     assert m["texel_size"] == scene.texture.texel_size and m["fringe_width"] == scene.texture.fringe_width
     keys = [(r["crack"], r["side"]) for r in m["ribbons"]]
     assert keys == sorted(keys) and len(keys) >= 2
@@ -284,7 +292,7 @@ def test_cli_smoke_on_the_default_scene(sim):
         assert list(ch) == ["Y"] and ch["Y"].dtype == np.float32
         assert ch["Y"].shape == (r["texels"][1], r["texels"][0])
         assert hdr["tearsheet_crack"] == str(r["crack"]) and hdr["tearsheet_side"] == str(r["side"])
-        assert hdr["tearsheet_scene_digest"] == scene.digest
+        assert hdr["tearsheet_scene_digest"] == scene.stage_digest("texture")
         assert float(hdr["tearsheet_texel_size"]) == scene.texture.texel_size
     fields, faces = read_ply(folder / "sheet.ply")
     assert set(fields) == {"x", "y", "z", "u", "v"} and faces.max() < len(fields["x"])
@@ -329,7 +337,7 @@ def test_cli_cracks_file_that_disagrees_with_the_mesh_fails_cleanly(sim, tmp_pat
 def test_ribbons_and_trimmed_sheet_move_with_the_paper(sim):
     scene, _ = sim
     mesh, cracks, ts = baked(sim, last_step(scene))
-    from pipeline import ribbon as rb
+    from pipeline.texture import ribbon as rb
     F, c = rb.affine_maps(mesh.rest, mesh.pos, mesh.tris)
     # A ribbon's joint midpoint is the crack point, carried by that side's triangles: the side's vertex.
     opened = 0.0

@@ -1,7 +1,7 @@
 """Mesh convergence of crack paths: the default scene's crack at several mesh resolutions, the
 Hausdorff distance (rest space, m) between successive resolutions, for both fracture criteria.
 
-`python -m pipeline.convergence [--resolutions 36 72 144] [--mesh jittered] [--seed 1]` prints one
+`python -m pipeline.sim.convergence [--resolutions 36 72 144] [--mesh jittered] [--seed 1]` prints one
 row per criterion. A run steps until a crack has separated the sheet (or none grows for `patience`
 steps), up to a step budget that grows with the resolution, since a crack
 advances by about one element per step.
@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import simulate as sim
-from .mesh import components
-from .scene import Scene, parse_scene
+from pipeline.sim import simulate as sim
+from pipeline.sim.mesh import components
+from pipeline.scene import Scene, load_scene
+from pipeline.sim.stage import simulate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SCENE = ROOT / "scenes" / "default.toml"
 # Point loads are singular (σ ~ F/(t r)) and so mesh-dependent whatever the criterion: the
 # convergence study spreads the default scene's loads and supports over this radius (m).
@@ -30,13 +31,13 @@ def convergence_scene(resolution: int, criterion: str, mesh: str = "jittered", s
                       load_radius: float = LOAD_RADIUS, base: Path = DEFAULT_SCENE) -> Scene:
     """The default scene at `resolution` cells along x, with `[material] criterion`, the mesh kind
     and a radius (m) for every fixed point and force set."""
-    text = base.read_text()
+    scene = load_scene(base)
+    changes: dict = {"sheet": {"resolution": resolution, "mesh": mesh}, "material": {"criterion": criterion},
+                     "simulation": {"seed": seed}}
     if load_radius:
-        text = text.replace("at = [", f"radius = {load_radius!r}\nat = [")
-    text = text.replace("resolution = 24", f"resolution = {resolution}").replace('mesh = "grid"', f'mesh = "{mesh}"')
-    text = text.replace('model = "cst"', f'model = "cst"\ncriterion = "{criterion}"')
-    text = text.replace("seed = 1", f"seed = {seed}")
-    return parse_scene(text, f"convergence_{criterion}_r{resolution}.toml")
+        changes["loads"] = {kind: [{**e, "radius": load_radius} for e in entries]
+                            for kind, entries in scene.document()["loads"].items()}
+    return scene.replace(changes, name=f"convergence_{criterion}_r{resolution}")
 
 
 def crack_polylines(state: sim.State) -> list[np.ndarray]:
@@ -68,16 +69,16 @@ def run_to_separation(scene: Scene, max_steps: int, patience: int = 10) -> tuple
     """Step `scene` until a crack has cut the sheet in two, no node broke for `patience` steps, or
     `max_steps`; the state and the number of steps taken. Later cracks (around the supports of
     the separated halves) are not part of the path."""
-    state = sim.initial_state(scene)
     quiet = 0
-    for k in range(1, max_steps + 1):
-        state, report = sim.step(state, scene, k)
-        quiet = 0 if report.breaks else quiet + 1
-        if report.breaks and components(state.mesh.n_nodes, state.mesh.tris)[0] > 1:
-            return state, k
+    for s in simulate(scene.replace({"simulation": {"steps": max_steps}})):
+        if s.index == 0:
+            continue
+        quiet = 0 if s.report.breaks else quiet + 1
+        if s.report.breaks and components(s.state.mesh.n_nodes, s.state.mesh.tris)[0] > 1:
+            return s.state, s.index
         if quiet >= patience:
-            return state, k
-    return state, max_steps
+            return s.state, s.index
+    return s.state, max_steps
 
 
 def crack_paths(resolutions: tuple[int, ...], criterion: str, mesh: str = "jittered", seed: int = 1,
@@ -96,7 +97,7 @@ def successive_distances(paths: list[list[np.ndarray]]) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m pipeline.convergence", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m pipeline.sim.convergence", description=__doc__.splitlines()[0])
     p.add_argument("--resolutions", type=int, nargs="+", default=[36, 72, 144])
     p.add_argument("--mesh", choices=("grid", "jittered"), default="jittered")
     p.add_argument("--seed", type=int, default=1)

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-from .fileio import atomic_path
+from pipeline.io.atomic import atomic_path
 
 
 class ExrError(ValueError):

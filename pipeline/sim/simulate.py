@@ -1,4 +1,5 @@
-"""The simulation stage: the paper's step loop (§2, Fig. 1a) and its per-step output files.
+"""The paper's mechanics (§2, Fig. 1a): the state of the sheet and one step of it (the stage that
+loops over the steps and writes their files is pipeline.sim.stage).
 
 Per step: solve F = K u on the current geometry with the fixed nodes held (Dirichlet) and the forces
 applied (Neumann); move every node by u for good (the paper's plastic update); split the element
@@ -11,35 +12,32 @@ log says so. Forces on such pieces are ignored. A fixed node that is duplicated 
 copies (the grip holds the paper on both sides of the tear); a force stays on the original node.
 
 Beyond the paper (each off by default, and then the step is the paper's, bit for bit): orthotropic
-fibres and formation (pipeline.material, pipeline.formation) in K and σ; direction-dependent and
+fibres and formation (pipeline.sim.material, pipeline.sim.formation) in K and σ; direction-dependent and
 length-scaled toughness and several far-apart breaks per step (fracture.select_breaks); load
 curves per force and moving grips, prescribed displacements that count as anchors like fixed
-nodes and stay on both copies when a tear duplicates them (pipeline.loads).
+nodes and stay on both copies when a tear duplicates them (pipeline.sim.loads).
 """
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from . import cracks as crk
-from .fem import element_matrices, element_stress, shape_gradients
-from .fileio import record_json, write_bytes, write_json
-from .formation import element_factor, make_formation
-from .fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
+from pipeline.sim import cracks as crk
+from pipeline.sim.fem import element_matrices, element_stress, shape_gradients
+from pipeline.sim.formation import element_factor, make_formation
+from pipeline.sim.fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
                        split_stress, symmetric_eigen)
-from .loads import curve_scales
-from .material import fibre_direction, orthotropic_law, toughness_pair
-from .mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
-from .plyio import ply_bytes
-from .remesh import break_node, extend_by_parents, extend_labels
-from .rows import Rows, frozen
-from .scene import Scene
-from .solver import SolverCache, solve_elements
-from .tolerances import TOL
+from pipeline.sim.loads import curve_scales
+from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
+from pipeline.sim.mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
+from pipeline.sim.remesh import break_node, extend_by_parents, extend_labels
+from pipeline.sim.rows import Rows, frozen
+from pipeline.scene import Scene
+from pipeline.sim.solver import SolverCache, solve_elements
+from pipeline.tolerances import TOL
 
 
 @dataclass(frozen=True, eq=False)
@@ -206,7 +204,7 @@ def local_element_size(mesh: Mesh) -> np.ndarray:
 def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-node toughness (n,) along and across the fibres (N) and (n,) local element size h (m):
-    τ_along, τ_across of pipeline.material, times the area-weighted formation factor of the node's
+    τ_along, τ_across of pipeline.sim.material, times the area-weighted formation factor of the node's
     triangles, times h/h_ref for the "length_scaled" criterion."""
     mat = scene.material
     n = mesh.n_nodes
@@ -317,64 +315,3 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
                         held_pieces=n_held, ignored_forces=int((~active).sum()),
                         seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3})
     return new_state, report
-
-
-def step_name(k: int) -> str:
-    return f"step_{k:04d}"
-
-
-def step_files(scene: Scene, state: State, report: StepReport) -> dict[str, bytes]:
-    """The step's PLY and cracks JSON (contract in DESIGN.md), as bytes keyed by file name."""
-    mesh = state.mesh
-    uv = mesh.rest / np.array([scene.sheet.width, scene.sheet.height])
-    fields = {
-        "x": mesh.pos[:, 0].astype(np.float32), "y": mesh.pos[:, 1].astype(np.float32),
-        "z": np.zeros(mesh.n_nodes, dtype=np.float32),
-        "u": uv[:, 0].astype(np.float32), "v": uv[:, 1].astype(np.float32),
-        "zeta_max": report.zeta_max.astype(np.float32), "sigma_max": report.sigma_max.astype(np.float32),
-    }
-    index = crk.edge_index(mesh) if state.cracks else None
-    record = {
-        "step": report.step,
-        "scene_digest": scene.digest,
-        "sheet": [scene.sheet.width, scene.sheet.height],
-        "n_vertices": mesh.n_nodes,
-        "cracks": [crk.crack_record(c, mesh, index) for c in state.cracks],
-    }
-    name = step_name(report.step)
-    return {f"{name}.ply": ply_bytes(fields, mesh.tris),
-            f"{name}.cracks.json": record_json(record)}
-
-
-def run(scene: Scene, out_dir: str | Path, log: Callable[[str], None] = print) -> State:
-    """Simulate all steps of `scene`, writing OUT/sim/step_NNNN.{ply,cracks.json} and OUT/sim/.done."""
-    sim_dir = Path(out_dir) / "sim"
-    state = initial_state(scene, log)  # validates loads before anything is written
-    done = sim_dir / ".done"
-    done.unlink(missing_ok=True)
-    steps = scene.simulation.steps
-    zero = np.zeros(state.mesh.n_nodes)
-    report = StepReport(step=0, zeta_max=zero, sigma_max=zero)
-    log(f"step 0/{steps}: {state.mesh.n_nodes} nodes, {state.mesh.n_tris} triangles (unloaded sheet)")
-    for k in range(steps + 1):
-        t0 = time.perf_counter()
-        if k > 0:
-            state, report = step(state, scene, k)
-        for fname, data in step_files(scene, state, report).items():
-            write_bytes(sim_dir / fname, data)
-        if k > 0:
-            b = report.broken
-            what = (f"broke node {b.node} (ζ = {b.eigenvalue:.4g} N, crack {report.crack_id})" if b else "no break")
-            if len(report.breaks) > 1:
-                what = (f"broke {len(report.breaks)} nodes " + ", ".join(
-                    f"{x.node} (ζ = {x.eigenvalue:.4g} N, crack {c})" for x, c in zip(report.breaks, report.crack_ids)))
-            extra = f", holding {report.held_pieces} loose piece(s)" if report.held_pieces else ""
-            extra += f", ignoring {report.ignored_forces} force(s) on them" if report.ignored_forces else ""
-            log(f"step {k}/{steps}: {state.mesh.n_nodes} nodes, {state.mesh.n_tris} triangles, {what}{extra}, "
-                f"{time.perf_counter() - t0:.3f} s")
-    for stale in sorted(sim_dir.glob("step_*")):
-        idx = stale.name[5:9]
-        if idx.isdigit() and int(idx) > steps:
-            stale.unlink()
-    write_json(done, {"steps": steps, "scene_digest": scene.digest})
-    return state

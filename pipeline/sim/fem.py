@@ -1,11 +1,11 @@
 """Linear static FEM of the sheet: element stiffness, sparse assembly, stress (the solve of
-F = K u is pipeline.solver).
+F = K u is pipeline.sim.solver).
 
 Two models (paper §3.1): "cst", constant-strain triangles in plane stress, and "truss", the paper's
 model where every triangle edge is a bar of stiffness k = E A / l. Both report element stress from
 the displacement gradient with the plane-stress law. Everything is vectorized over elements.
 
-Beyond the paper, an orthotropic law (pipeline.material.Orthotropic: the CST takes its rotated D, a
+Beyond the paper, an orthotropic law (pipeline.sim.material.Orthotropic: the CST takes its rotated D, a
 truss bar its directional modulus E(φ)) and a per-element stiffness factor (the sheet's formation)
 may be passed; without them every operation is the isotropic one, bit for bit.
 """
@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .material import Orthotropic
-from .mesh import signed_areas
+from pipeline.sim.material import Orthotropic
+from pipeline.sim.mesh import signed_areas
 
 
 def plane_stress_matrix(E: float, nu: float) -> np.ndarray:
@@ -151,7 +151,7 @@ def free_system(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray, free: np.ndarray,
 
     Ke: (k, d, d); dofs: (k, d); free: (n_dofs,) bool; f: (n_dofs,) N; values: (n_dofs,) prescribed
     displacements (m) or None for zero; lower: keep only the lower triangle (half the entries, all
-    a Cholesky factorization reads; pipeline.assembly builds it faster in a node order)."""
+    a Cholesky factorization reads; pipeline.sim.assembly builds it faster in a node order)."""
     index = np.where(free, np.cumsum(free) - 1, -1)
     d = dofs.shape[1]
     local = index[dofs]  # (k, d) reduced index of each element dof, −1 where prescribed

@@ -6,7 +6,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from .frame import render_frame
+from pipeline.io.layout import frame_name
+from render.frame import render_frame
 
 
 def frame_stats(scene: Any, step: int, out: str | Path, preview: bool = False) -> dict:
@@ -15,7 +16,7 @@ def frame_stats(scene: Any, step: int, out: str | Path, preview: bool = False) -
     the overhead as a percentage of the render time."""
     with tempfile.TemporaryDirectory(prefix="tearsheet-bench-") as tmp:
         s = render_frame(scene, out, step, preview=preview, log=lambda line: None,
-                         dest=Path(tmp) / f"frame_{step:04d}.exr")
+                         dest=Path(tmp) / frame_name(step))
     return {"variant": s.variant, "width": s.width, "height": s.height, "spp": s.spp,
             "samples": s.samples, "render_s": s.render_s, "outside_s": s.overhead_s,
             "variant_s": s.variant_s, "load_s": s.load_s, "build_s": s.build_s, "write_s": s.write_s,

@@ -91,7 +91,7 @@ def nodal_forces(ref_points: np.ndarray, cur_points: np.ndarray, tris: np.ndarra
     grad: the shape gradients of the reference triangles, (m, 3, 2), if the caller has them.
     Returns (..., m, 3, 2).
     """
-    from .fem import shape_gradients
+    from pipeline.sim.fem import shape_gradients
 
     # β's spatial columns βᵢₖ = ∂Nᵢ/∂xₖ; Σⱼ pⱼ βⱼₗ is the deformation gradient Fg (2, 2), and with σ
     # symmetric fᵢ = −(s/2) Fg σ βᵢ. Written out per component: no 2×2 matrix products per element.
@@ -169,7 +169,7 @@ def select_break(zeta: np.ndarray, toughness: float, eligible: np.ndarray | None
 
 def toughness_principal(zeta: np.ndarray, tau_along: np.ndarray, tau_across: np.ndarray, fibre: np.ndarray
                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Load ratio and opening normal of each node under the toughness law of pipeline.material:
+    """Load ratio and opening normal of each node under the toughness law of pipeline.sim.material:
     μ = max over unit n of nᵀζn / τ(n), τ(n) = τ_across (n·f)² + τ_along (n·f⊥)², and the maximizing
     n. With τ_along = τ_across = τ this is λ_max(ζ)/τ and n its eigenvector (paper §3.2.4).
 
@@ -199,7 +199,7 @@ def select_breaks(zeta: np.ndarray, tau_along: np.ndarray, tau_across: np.ndarra
     spacing: (n,) m, least distance to another break; eligible: (n,) bool. Break.eigenvalue is the
     opening separation nᵀζn (N); Break.direction is the crack direction ⊥ n.
     """
-    from .tolerances import TOL
+    from pipeline.tolerances import TOL
 
     mu, normal = toughness_principal(zeta, tau_along, tau_across, fibre)
     if eligible is not None:

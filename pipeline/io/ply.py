@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import write_bytes
+from pipeline.io.atomic import write_bytes
 
 _PLY_TYPES = {np.dtype("<f4"): "float", np.dtype("<f8"): "double", np.dtype("<i4"): "int",
               np.dtype("<u1"): "uchar", np.dtype("<u4"): "uint"}

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tolerances import TOL
+from pipeline.tolerances import TOL
 
 
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import Mesh
-from .rows import Rows
-from .tolerances import TOL
+from pipeline.sim.mesh import Mesh
+from pipeline.sim.rows import Rows
+from pipeline.tolerances import TOL
 
 
 @dataclass(frozen=True)

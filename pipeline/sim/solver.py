@@ -3,7 +3,7 @@
 - "splu": SuperLU (scipy) every step, MMD(Aᵀ+A) ordering in symmetric mode. The reference.
 - "cholmod": Cholesky from SuiteSparse through scikit-sparse (built against Debian's
   `libsuitesparse-dev`, which `make setup` installs) on the lower triangle only. A step assembles
-  K's free block straight into CHOLMOD's input (pipeline.assembly: node-based pattern, carried
+  K's free block straight into CHOLMOD's input (pipeline.sim.assembly: node-based pattern, carried
   across breaks by appending). The first factorization computes a fill-reducing order of the
   nodes (AMD below AMD_BELOW nodes, METIS nested dissection above); later steps keep it (nodes
   that stay free keep their place, new nodes go last, a fresh order after REORDER_FRACTION new
@@ -29,8 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg, splu
 
-from .assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, node_graph, update_pattern
-from .fem import free_system, prescribed_load
+from pipeline.sim.assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, node_graph, update_pattern
+from pipeline.sim.fem import free_system, prescribed_load
 
 PCG_RTOL = 1e-12
 PCG_REFACTOR_ITERATIONS = 40
@@ -184,7 +184,7 @@ def _node_order(graph: sp.csc_matrix) -> np.ndarray:
 
 def factorize_elements(Ke: np.ndarray, corners: np.ndarray, free_nodes: np.ndarray, previous: Factor | None
                        ) -> tuple[Factor, np.ndarray]:
-    """CHOLMOD factorization of the free block of the elements' K (pipeline.assembly) in the node
+    """CHOLMOD factorization of the free block of the elements' K (pipeline.sim.assembly) in the node
     order of `previous` (or a fresh one); returns it and the (n,) elimination positions of the
     nodes. Ke: (k, d, d); corners: (k, d/2) node ids; free_nodes: (n,) bool."""
     from sksparse.cholmod import analyze

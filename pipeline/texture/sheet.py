@@ -18,8 +18,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .ribbon import affine_maps, apply_map, orient_ccw, signed_area2
-from .tolerances import TOL
+from pipeline.texture.ribbon import affine_maps, apply_map, orient_ccw, signed_area2
+from pipeline.tolerances import TOL
 
 
 @dataclass(frozen=True, eq=False)

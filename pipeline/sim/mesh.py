@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
-from .rows import Rows
-from .tolerances import TOL
+from pipeline.sim.rows import Rows
+from pipeline.tolerances import TOL
 
 
 class Mesh:
@@ -21,7 +21,7 @@ class Mesh:
     tris:   (m, 3) int64, counter-clockwise vertex indices.
     origin: (n,) int64, rest-point group: copies of a duplicated node share the group of the original.
 
-    The arrays are kept as persistent `Rows` (pipeline.rows): a local edit (`edited`) copies what it
+    The arrays are kept as persistent `Rows` (pipeline.sim.rows): a local edit (`edited`) copies what it
     changes, not the sheet, and the attributes above assemble read-only arrays once per mesh. The
     vertex → triangle incidence and the size of every origin group, which a break needs locally,
     are built once (vectorized) and then carried through the edits.

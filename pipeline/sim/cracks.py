@@ -14,8 +14,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .mesh import Mesh, half_edges
-from .remesh import Cut
+from pipeline.sim.mesh import Mesh, half_edges
+from pipeline.sim.remesh import Cut
 
 
 @dataclass(frozen=True)

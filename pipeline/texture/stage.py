@@ -1,0 +1,102 @@
+"""The texture stage's output (`python -m pipeline texture SCENE --step N`): one step's texture set
+written into a temporary folder beside OUT/tex/step_NNNN/ and renamed into place, manifest last."""
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pipeline.io.atomic import write_json
+from pipeline.io.exr import write_exr
+from pipeline.io.layout import MANIFEST_FILE, Layout
+from pipeline.io.ply import write_ply
+from pipeline.scene import Scene
+from pipeline.texture.inputs import read_step
+from pipeline.texture.ribbons import TextureSet, bake
+
+STAGE = "texture"
+SHEET_FILE = "sheet.ply"  # the sheet with the crack bands cut away (the step mesh when there are none)
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
+    """Write the files of `texset` into the (empty) `folder`, the manifest last; returns it."""
+    tex = scene.texture
+    size = np.array([scene.sheet.width, scene.sheet.height])
+    entries = []
+    for cb in texset.cracks:
+        for r in cb.sides:
+            write_ply(folder / f"{r.name}.ply",
+                      {"x": _f32(r.pos[:, 0]), "y": _f32(r.pos[:, 1]), "z": _f32(r.pos[:, 2]),
+                       "u": _f32(r.uv[:, 0]), "v": _f32(r.uv[:, 1])}, r.faces)
+            write_exr(folder / f"{r.name}.exr", {"Y": r.alpha},
+                      {"tearsheet_crack": str(r.crack), "tearsheet_side": str(r.side),
+                       "tearsheet_texel_size": repr(float(tex.texel_size)),
+                       "tearsheet_scene_digest": scene.stage_digest(STAGE)})
+            entries.append({"crack": r.crack, "side": r.side, "mesh": f"{r.name}.ply", "alpha": f"{r.name}.exr",
+                            "texels": [int(r.alpha.shape[1]), int(r.alpha.shape[0])],
+                            "s_range": [float(r.s_range[0]), float(r.s_range[1])]})
+    sh = texset.sheet
+    uv = sh.rest / size
+    write_ply(folder / SHEET_FILE, {"x": _f32(sh.pos[:, 0]), "y": _f32(sh.pos[:, 1]), "z": _f32(sh.pos[:, 2]),
+                                    "u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])}, sh.faces)
+    manifest = {"step": texset.step, "scene_digest": scene.stage_digest(STAGE), "texel_size": float(tex.texel_size),
+                "fringe_width": float(tex.fringe_width), "sheet": SHEET_FILE,
+                "ribbons": sorted(entries, key=lambda e: (e["crack"], e["side"]))}
+    write_json(folder / MANIFEST_FILE, manifest)
+    return manifest
+
+
+def _replace_folder(tmp: Path, final: Path) -> None:
+    """Move the finished folder `tmp` to `final`, replacing an older one."""
+    if final.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old.", dir=final.parent))
+        os.replace(final, old / final.name)
+        os.replace(tmp, final)
+        shutil.rmtree(old)
+    else:
+        os.replace(tmp, final)
+
+
+def bake_step(scene: Scene, out_dir: str | Path, step: int, log: Callable[[str], None] = print) -> TextureSet:
+    """Bake step `step` of `scene`: read OUT/sim/step_NNNN.*, write OUT/tex/step_NNNN/.
+
+    The folder is assembled under a temporary name beside it and renamed into place at the end, so a
+    failed bake leaves neither a manifest nor stray files. Bad input raises SceneError (one line)."""
+    t0 = time.perf_counter()
+    mesh, cracks = read_step(scene, out_dir, step)
+    texset = bake(scene, mesh, cracks, step)
+    layout = Layout(out_dir)
+    tex_dir = layout.tex_dir
+    made_tex_dir = not tex_dir.exists()
+    tex_dir.mkdir(parents=True, exist_ok=True)
+    final = layout.tex_step(step)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=tex_dir))
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the folder is an ordinary output
+        write_texture_set(scene, texset, tmp)
+        _replace_folder(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if made_tex_dir:
+            try:
+                tex_dir.rmdir()
+            except OSError:
+                pass
+        raise
+    texels = sum(r.alpha.size for cb in texset.cracks for r in cb.sides)
+    sheet = texset.sheet
+    trimmed = f", sheet: {sheet.clipped} triangle(s) clipped, {len(sheet.faces)} in all"
+    log(f"texture {final}: {len(texset.cracks)} crack(s), {2 * len(texset.cracks)} ribbon(s), "
+        f"{texels / 1e6:.2f} Mtexel{trimmed}, {time.perf_counter() - t0:.3f} s")
+    return texset
