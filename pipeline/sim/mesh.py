@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
-from pipeline.sim.rows import Rows
+from pipeline.sim.rows import Rows, frozen  # noqa: F401 (frozen: hand a fresh array to a Mesh read-only)
 from pipeline.tolerances import TOL
 
 

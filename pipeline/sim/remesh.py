@@ -343,3 +343,42 @@ def extend_labels(labels, result: BreakResult, none: int = -1) -> Rows:
     """Per-vertex integer `labels` (n_old,) extended to the appended vertices: a vertex whose two
     parents carry the same label keeps it (a copy of a labelled node), any other gets `none`."""
     return _extended(labels, result, lambda x, y, w: x if x == y else none)
+
+
+class Breaking:
+    """The breaks of one step on one sheet, with per-vertex arrays carried through them: the only
+    user of the persistent-row storage outside the mesh (pipeline.sim.rows), which it hides. Plain
+    (n, ...) arrays go in, plain read-only arrays of the final sheet come out of `finish`.
+
+    values: per-vertex arrays extended by interpolation (booleans by AND) at every break;
+    labels: per-vertex integer labels kept where both parents agree, else −1 (extend_labels).
+    `drop(key)` forgets a value (a derived mask the caller will recompute)."""
+
+    def __init__(self, mesh: Mesh, values: dict[str, np.ndarray], labels: dict[str, np.ndarray] | None = None):
+        self._mesh = mesh
+        self._values = {k: Rows.of(v) for k, v in values.items()}
+        self._labels = {k: Rows.of(v) for k, v in (labels or {}).items()}
+
+    @property
+    def mesh(self) -> Mesh:
+        """The sheet after the breaks so far."""
+        return self._mesh
+
+    def break_node(self, node: int, direction: np.ndarray,
+                   bounds: tuple[np.ndarray, np.ndarray] | None = None) -> BreakResult | None:
+        """`break_node` on the current sheet; on success the sheet and every carried array move on."""
+        result = break_node(self._mesh, node, direction, bounds)
+        if result is not None:
+            self._values = {k: extend_by_parents(v, result) for k, v in self._values.items()}
+            self._labels = {k: extend_labels(v, result) for k, v in self._labels.items()}
+            self._mesh = result.mesh
+        return result
+
+    def drop(self, key: str) -> None:
+        self._values.pop(key, None)
+        self._labels.pop(key, None)
+
+    def finish(self) -> tuple[Mesh, dict[str, np.ndarray]]:
+        """The final sheet with its arrays assembled, and every carried array (dropped ones absent)."""
+        arrays = {k: v.array() for k, v in {**self._values, **self._labels}.items()}
+        return self._mesh.assembled(), arrays

@@ -32,9 +32,8 @@ from pipeline.sim.fracture import (Break, nodal_forces, principal_max, select_br
                        split_stress, symmetric_eigen)
 from pipeline.sim.loads import curve_scales
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
-from pipeline.sim.mesh import Mesh, components, grid_mesh, jittered_mesh, nearest_node, signed_areas
-from pipeline.sim.remesh import break_node, extend_by_parents, extend_labels
-from pipeline.sim.rows import Rows, frozen
+from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, nearest_node, signed_areas
+from pipeline.sim.remesh import Breaking
 from pipeline.scene import Scene
 from pipeline.sim.solver import SolverCache, solve_elements
 from pipeline.tolerances import TOL
@@ -277,35 +276,26 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
         candidates = select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
                                    TOL.break_separation * h, scene.simulation.max_breaks_per_step)
     t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows
-    # Per-vertex arrays as persistent Rows while breaking: each break appends its few new vertices.
-    zeta_max, sigma_max = Rows.of(frozen(zeta_max)), Rows.of(frozen(sigma_max))
-    fixed, cracks = Rows.of(state.fixed), state.cracks
-    grip = None if state.grip is None else Rows.of(state.grip)
-    held = None if held is None else Rows.of(held)
-    done, ids = [], []
+    carried = {"zeta_max": frozen(zeta_max), "sigma_max": frozen(sigma_max), "fixed": state.fixed, "held": held}
+    breaking = Breaking(moved, carried, None if state.grip is None else {"grip": state.grip})
+    cracks, done, ids = state.cracks, [], []
     for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
-        result = break_node(moved, brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
+        result = breaking.break_node(brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
         if result is None:
             continue
-        zeta_max = extend_by_parents(zeta_max, result)
-        sigma_max = extend_by_parents(sigma_max, result)
-        fixed = extend_by_parents(fixed, result)
-        if grip is not None:
-            grip = extend_labels(grip, result)
         # A piece can only come loose where a cut reached the boundary or a crack (its far end was
         # split); otherwise the pieces, and so the held nodes, stay (new vertices join their parents').
-        held = None if held is None or any(c.end_split for c in result.cuts) else extend_by_parents(held, result)
-        moved = result.mesh
-        cracks, crack_id = crk.grow(cracks, moved, result.cuts, k)
+        if any(c.end_split for c in result.cuts):
+            breaking.drop("held")
+        cracks, crack_id = crk.grow(cracks, breaking.mesh, result.cuts, k)
         done.append(brk)
         ids.append(crack_id)
     t3 = time.perf_counter()
     # The arrays of the new sheet, assembled once for the next step and the step file (remeshing
     # itself only edited what it changed): timed apart, as "arrays".
-    zeta_max, sigma_max, fixed = zeta_max.array(), sigma_max.array(), fixed.array()
-    grip = None if grip is None else grip.array()
-    held = None if held is None else held.array()
-    moved = moved.assembled()
+    moved, arrays = breaking.finish()
+    zeta_max, sigma_max, fixed = arrays["zeta_max"], arrays["sigma_max"], arrays["fixed"]
+    grip, held = arrays.get("grip"), arrays.get("held")
     t4 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
                       held=held, held_pieces=n_held, solver_cache=cache, grip=grip,
