@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.io.layout import BUILD_ROOT
 from pipeline.scene import load_scene
 from pipeline.sim import simulate as sim
 from pipeline.sim.stage import run, simulate, step_files
@@ -232,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", default=os.environ.get("QUICK", "") not in ("", "0"),
                    help="reduced set (also QUICK=1)")
-    p.add_argument("--out", type=Path, default=ROOT / "build" / "bench")
+    p.add_argument("--out", type=Path, default=ROOT / BUILD_ROOT / "bench")
     args = p.parse_args(argv)
     from pipeline.sim.heap import keep_freed_blocks
 

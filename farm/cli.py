@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.cli import run_command
-from pipeline.io.layout import default_out
+from pipeline.io.layout import Layout, default_out
 from pipeline.scene import SceneError, load_scene
 
 from . import jobs, local, openjd, slurm
@@ -44,7 +44,7 @@ def _report(scene: Any, scene_path: Path, out: Path, started: float, verdict: st
     for f in failed:
         print(f"{'failed' if verdict == 'failed' else 'missing'}: {f.line(verdict)}", file=sys.stderr, flush=True)
     valid = n - sum(len(f.frames) for f in failed)
-    _log(f"farm: {valid}/{n} frame(s) valid in {out / 'frames'} ({time.monotonic() - started:.1f} s)")
+    _log(f"farm: {valid}/{n} frame(s) valid in {Layout(out).frames_dir} ({time.monotonic() - started:.1f} s)")
     return 1 if failed else 0
 
 
@@ -59,7 +59,7 @@ def _run(args: argparse.Namespace) -> int:
             _log(f"local: make exited {rc}; log {logs / 'local.log'}")
     elif args.engine == "openjd":
         path = openjd.write_template(openjd.job_template(scene, scene_path, settings),
-                                     out / "farm" / "openjd" / "job.template.json")
+                                     Layout(out).farm_dir / "openjd" / "job.template.json")
         params = openjd.write_template(openjd.job_parameters(scene_path, out), path.with_name("job.params.json"))
         openjd.check(path)
         _log(f"openjd: {path} passes `openjd check`; this machine's parameters: {params}")

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from pipeline.io.layout import Layout
+
 from .jobs import REPO_ROOT, logs_dir
 from .settings import FarmError, FarmSettings
 
@@ -80,7 +82,7 @@ def _sbatch(script: Path, dependency: str | None) -> str:
 def submit(scene: Any, scene_path: Path, out: Path, settings: FarmSettings,
            log: Callable[[str], None] = print) -> Submission:
     """Write the three batch scripts under OUT/farm/slurm/ and submit them chained with `afterok`."""
-    folder = out / "farm" / "slurm"
+    folder = Layout(out).farm_dir / "slurm"
     folder.mkdir(parents=True, exist_ok=True)
     (logs_dir(out) / "slurm").mkdir(parents=True, exist_ok=True)
     steps = scene.simulation.steps

@@ -7,7 +7,7 @@
     OUT/tex/step_NNNN/                      one texture set per step, manifest.json written last
     OUT/frames/frame_NNNN.exr               one frame per step
     OUT/preview/                            tonemapped PNGs, contact sheet, animation
-    OUT/farm/logs/                          the render farm's per-task logs
+    OUT/farm/logs/, slurm/, openjd/         the render farm's per-task logs and job files
 
 OUT defaults to build/<scene name>, relative to the working directory.
 """
@@ -103,5 +103,10 @@ class Layout:
 
     # --- farm ------------------------------------------------------------------------------------
     @property
+    def farm_dir(self) -> Path:
+        """The farm's own files: logs/, and slurm/ or openjd/ with the engine's job files."""
+        return self.out / "farm"
+
+    @property
     def farm_logs(self) -> Path:
-        return self.out / "farm" / "logs"
+        return self.farm_dir / "logs"
