@@ -286,7 +286,51 @@ class Scene:
         scene's) names the new scene's default build folder."""
         if not isinstance(changes, dict):
             raise SceneError(f"{self.path}: replace() takes a mapping of sections, got {type(changes).__name__}")
-        return parse_scene(_merged(self.document(), changes), name or self.name, self.path)
+        return parse_scene(_merged(self.document(), _toml_shaped(changes)), name or self.name, self.path)
+
+    def to_toml(self) -> str:
+        """This scene as scene-file text (its sections, then the `[[loads.*]]` entries): what a farm
+        job needs for a scene derived in Python. Loading the text gives the same scene and digests."""
+        lines: list[str] = []
+        doc = self.document()
+        order = ["sheet", "material", "loads", "simulation", "texture", "render", "farm"]
+        for section, table in sorted(doc.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else 99):
+            if section == "loads":
+                for kind, entries in table.items():
+                    for entry in entries:
+                        lines += ["", f"[[loads.{kind}]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
+            else:
+                lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+        return "\n".join(lines).lstrip() + "\n"
+
+    def write(self, path: str | Path) -> Path:
+        """Write `to_toml()` to `path` (atomically) and return it."""
+        from pipeline.io.atomic import write_bytes
+
+        write_bytes(Path(path), self.to_toml().encode("utf-8"))
+        return Path(path)
+
+
+def _toml_shaped(value: Any) -> Any:
+    """`value` with tuples as lists, as a TOML file parses (Python callers may pass tuples)."""
+    if isinstance(value, dict):
+        return {k: _toml_shaped(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_toml_shaped(v) for v in value]
+    return value
+
+
+def _toml_value(value: Any) -> str:
+    """A TOML literal for a parsed scene value (bool, int, float, string or list of them)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a TOML basic string
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise SceneError(f"no TOML form for {value!r}")
 
 
 def _merged(base: dict, changes: dict) -> dict:
@@ -444,7 +488,7 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
     """Validate a TOML-shaped `mapping` of sections (what a scene file parses to) into a Scene named
     `name`, with exactly a file's checks and messages; messages start with `path` (default: `name`)."""
     path = name if path is None else str(path)
-    doc = mapping
+    doc = _toml_shaped(mapping) if isinstance(mapping, dict) else mapping
     if not isinstance(doc, dict):
         raise SceneError(f"{path}: a scene is a mapping of sections, got {type(doc).__name__}")
     allowed = set(SECTIONS) | {"loads"}

@@ -13,9 +13,7 @@ import pytest
 import pipeline
 from pipeline.io.layout import Layout
 from pipeline.io.ply import read_ply
-from tests.conftest import MINIMAL_SCENE, ROOT, run_cli
-
-DEFAULT = ROOT / "scenes" / "default.toml"
+from tests.conftest import DEFAULT_SCENE as DEFAULT, MINIMAL_SCENE, ROOT, cli_env, run_cli
 
 
 def mini(tmp_path, text: str = MINIMAL_SCENE):
@@ -71,6 +69,15 @@ def test_replace_merges_tables_replaces_arrays_and_removes_keys_with_none():
     back_to_default = base.replace({"material": {"toughness": None}})
     assert back_to_default.material.toughness == 1.0  # the documented default
     assert "toughness" not in back_to_default.document()["material"]
+
+
+def test_tuples_are_accepted_and_to_toml_round_trips(tmp_path):
+    base = pipeline.load_scene(ROOT / "scenes" / "ramp_grip.toml")
+    lit = base.replace({"render": {"background": (1.0, 0.5, 0.25)}, "sheet": {"resolution": 12}})
+    assert lit.render.background == (1.0, 0.5, 0.25)
+    path = lit.write(tmp_path / "lit.toml")
+    again = pipeline.load_scene(path)
+    assert again.digests == lit.digests and again.loads == lit.loads and again.render == lit.render
 
 
 def test_a_derived_scene_equals_the_edited_file(tmp_path):
@@ -147,6 +154,7 @@ def test_import_pipeline_and_render_start_nothing_heavy():
     assert {"load_scene", "parse_scene", "simulate", "write_step", "bake_step", "run_simulation"} <= set(dir(pipeline))
 
 
+@pytest.mark.slow
 def test_readme_python_example_runs_as_written(tmp_path):
     """The README's Python example, verbatim, in a folder holding a copy of scenes/default.toml."""
     readme = (ROOT / "README.md").read_text()
@@ -155,7 +163,7 @@ def test_readme_python_example_runs_as_written(tmp_path):
     (tmp_path / "scenes").mkdir()
     (tmp_path / "scenes" / "default.toml").write_text(DEFAULT.read_text())
     proc = subprocess.run([sys.executable, "-c", match.group(1)], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=600, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+                          timeout=600, env=cli_env())
     assert proc.returncode == 0, proc.stderr[-3000:]
     layout = Layout(tmp_path / "build" / "r48")
     assert layout.sim_done.is_file() and layout.manifest(40).is_file() and layout.frame(40).is_file()

@@ -14,19 +14,11 @@ import pytest
 
 from pipeline.io.layout import Layout
 from pipeline.stagedeps import STAGES, stage_files
-from tests.conftest import MINIMAL_SCENE, ROOT
+from tests.conftest import MINIMAL_SCENE, ROOT, make
 
 pytestmark = pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
 
 TINY_RENDER = "\n[render]\nwidth = 24\nheight = 16\nspp = 1\n"
-
-
-def make(*args: str, check: bool = True) -> subprocess.CompletedProcess:
-    proc = subprocess.run(["make", "--no-print-directory", *args], cwd=ROOT, text=True, capture_output=True,
-                          env=dict(os.environ, MAKEFLAGS=""), timeout=600)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"make {args} failed:\n{proc.stdout}\n{proc.stderr}")
-    return proc
 
 
 def ran(proc: subprocess.CompletedProcess) -> set[str]:
@@ -58,6 +50,7 @@ def test_make_sim_is_idempotent_and_follows_the_simulation_sections(tmp_path):
     assert "step 3/3" in make("sim", *args).stdout
 
 
+@pytest.mark.slow
 def test_each_stage_reruns_only_for_the_sections_it_reads(tmp_path):
     scene = tmp_path / "mini.toml"
     text = MINIMAL_SCENE + TINY_RENDER

@@ -1,18 +1,16 @@
 """Scene keys of the physics beyond the paper: defaults, and one-line errors naming file and key."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
-from pipeline.scene import SceneError, parse_scene_text
+from pipeline.scene import SceneError, load_scene, parse_scene_text
+from tests.conftest import DEFAULT_SCENE, scene_with
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_TEXT = (ROOT / "scenes" / "default.toml").read_text()
+DEFAULT_TEXT = DEFAULT_SCENE.read_text()
 
 
 def test_new_keys_default_to_the_papers_method():
-    s = parse_scene_text(DEFAULT_TEXT, "scenes/default.toml")
+    s = load_scene(DEFAULT_SCENE)
     m = s.material
     assert (m.fibre_angle, m.stiffness_ratio, m.toughness_ratio, m.formation_amplitude) == (0.0, 1.0, 1.0, 0.0)
     assert m.criterion == "paper" and s.simulation.max_breaks_per_step == 1
@@ -41,7 +39,7 @@ def test_new_keys_default_to_the_papers_method():
      "[[loads.grip]][1].at", "a point on the sheet"),
 ])
 def test_bad_physics_value_names_file_key_and_expectation(edit, key, expected):
-    text = DEFAULT_TEXT.replace(*edit, 1)
+    text = DEFAULT_TEXT.replace(*edit, 1)  # bad TOML on purpose: the parser's own messages
     assert text != DEFAULT_TEXT
     with pytest.raises(SceneError) as exc:
         parse_scene_text(text, "scenes/x.toml")
@@ -50,9 +48,9 @@ def test_bad_physics_value_names_file_key_and_expectation(edit, key, expected):
 
 
 def test_grips_count_as_anchors():
-    text = DEFAULT_TEXT.replace("[[loads.fixed]]\nat = [0.198, 0.0]\n", "[[loads.grip]]\nat = [0.198, 0.0]\n"
-                                "displacement = [0.0, -1e-4]\n", 1)
-    assert len(parse_scene_text(text, "g.toml").loads.grip) == 1
-    none = text.replace("[[loads.fixed]]\nat = [0.099, 0.0]\n", "", 1)
+    # the second fixed point becomes a grip that holds its node still
+    gripped = scene_with(loads={"fixed": [{"at": [0.099, 0.0]}],
+                                "grip": [{"at": [0.198, 0.0], "displacement": [0.0, -1e-4]}]}, name="g")
+    assert len(gripped.loads.grip) == 1 and len(gripped.loads.fixed) == 1
     with pytest.raises(SceneError, match=r"1 fixed point\(s\)|0 fixed point\(s\) and 1 grip"):
-        parse_scene_text(none, "g.toml")
+        gripped.replace({"loads": {"fixed": None}})

@@ -6,11 +6,11 @@ import re
 import pytest
 
 from pipeline.scene import SECTIONS, SceneError, key_table_markdown, load_scene, parse_scene_text
-from tests.conftest import MINIMAL_SCENE, ROOT
+from tests.conftest import DEFAULT_SCENE, MINIMAL_SCENE, ROOT, scene_with
 
 
 def test_default_scene_loads_with_defaults_filled_in():
-    s = load_scene(ROOT / "scenes" / "default.toml")
+    s = load_scene(DEFAULT_SCENE)
     assert s.name == "default"
     assert s.texture.octaves == 5
     assert s.texture.texel_size == pytest.approx(25e-6)
@@ -31,7 +31,8 @@ def test_default_scene_loads_with_defaults_filled_in():
     (("force = [10.0, 0.0]", "force = [10.0]"), "[[loads.force]][2].force", "a list of 2 numbers"),
 ])
 def test_bad_value_names_file_key_and_expectation(edit, key, expected):
-    text = MINIMAL_SCENE.replace(*edit, 1)
+    text = MINIMAL_SCENE.replace(*edit, 1)  # bad TOML on purpose: the parser's own messages
+    assert text != MINIMAL_SCENE
     with pytest.raises(SceneError) as exc:
         parse_scene_text(text, "scenes/x.toml")
     msg = str(exc.value)
@@ -47,6 +48,7 @@ def test_unknown_section_is_an_error():
 
 def test_too_few_fixed_points_is_an_error():
     text = MINIMAL_SCENE.replace("[[loads.fixed]]\nat = [0.15, 0.0]\n", "", 1)
+    assert text != MINIMAL_SCENE
     with pytest.raises(SceneError, match=r"\[\[loads.fixed\]\]: 1 fixed point\(s\), expected at least 2"):
         parse_scene_text(text, "s.toml")
 
@@ -75,7 +77,9 @@ def test_readme_key_table_matches_the_declarations():
     (("poisson_ratio", "poisson_ratio"), None),
 ])
 def test_simulate_cli_bad_input_is_one_line_and_writes_nothing(cli, scene_file, tmp_path, edit, key):
+    # bad scene files on purpose: what the CLI says about them
     text = MINIMAL_SCENE.replace(*edit, 1) if key else MINIMAL_SCENE.replace("[material]", "[material]\npoisson_ratio = 0.5")
+    assert text != MINIMAL_SCENE
     path = scene_file(text)
     out = tmp_path / "out"
     proc = cli("pipeline", "simulate", str(path), "--out", str(out))
@@ -94,14 +98,17 @@ def test_missing_scene_file_is_one_line(cli, tmp_path):
 
 
 def test_digest_ignores_layout_comments_and_farm_settings_but_not_content():
-    base = parse_scene_text(MINIMAL_SCENE, "a.toml").digest
-    assert parse_scene_text("# a comment\n" + MINIMAL_SCENE.replace("width = 0.2", "width   =   0.2"), "b.toml").digest == base
-    assert parse_scene_text(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 4\npartition = \"gpu\"\n", "c.toml").digest == base
-    assert parse_scene_text(MINIMAL_SCENE.replace("seed = 7", "seed = 8"), "d.toml").digest != base
+    scene = parse_scene_text(MINIMAL_SCENE, "a.toml")
+    base = scene.digest
+    relaid = "# a comment\n" + MINIMAL_SCENE.replace("width = 0.2", "width   =   0.2")  # layout: text on purpose
+    assert relaid != "# a comment\n" + MINIMAL_SCENE
+    assert parse_scene_text(relaid, "b.toml").digest == base
+    assert scene.replace({"farm": {"cpus_per_task": 4, "partition": "gpu"}}, name="c").digest == base
+    assert scene.replace({"simulation": {"seed": 8}}, name="d").digest != base
 
 
 def test_farm_section_is_validated():
     with pytest.raises(SceneError, match=r"\[farm\].cpus_per_task = 0, expected 1 ≤ cpus_per_task"):
         parse_scene_text(MINIMAL_SCENE + "\n[farm]\ncpus_per_task = 0\n", "s.toml")
-    scene = parse_scene_text(MINIMAL_SCENE + "\n[farm]\nretries = 2\n", "s.toml")
+    scene = scene_with("minimal", farm={"retries": 2})
     assert scene.farm.retries == 2 and scene.farm.cpus_per_task == 1

@@ -1,5 +1,5 @@
 """A stand-in job command for the farm tests, set through TEARSHEET_FARM_JOB:
-`python tests/farm_fake_job.py STAGE SCENE [--step N] --out DIR`.
+`python tests/farm/fake_job.py STAGE SCENE [--step N] --out DIR`.
 
 It fails (exit 3) for the `stage:step` pairs listed (comma-separated) in FARM_FAKE_FAIL, and on the
 first attempt only for those in FARM_FAKE_FAIL_ONCE (a marker under OUT/farm/fake/ remembers the

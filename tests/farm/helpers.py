@@ -1,6 +1,6 @@
 """Shared helpers of the farm tests: the tiny farm scene, running `python -m farm`, reading a
-build folder's frames, and the ENGINE=local frames every other engine is compared with (rendered
-once per test session)."""
+build folder's frames, and the `local_out` fixture: the ENGINE=local frames every other engine is
+compared with (rendered once per test session; tests/conftest.py loads this module as a plugin)."""
 from __future__ import annotations
 
 import os
@@ -9,12 +9,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-SCENE = ROOT / "tests" / "scenes" / "farm_tiny.toml"
-FRAMES = (0, 1, 2)  # [simulation] steps = 2
-FAKE_JOB = shlex.join([sys.executable, str(ROOT / "tests" / "farm_fake_job.py")])
+import pytest
 
-_local_out: list[Path] = []
+from tests.conftest import ROOT, TEST_SCENES, run_cli
+
+SCENE = TEST_SCENES / "farm_tiny.toml"
+FRAMES = (0, 1, 2)  # [simulation] steps = 2
+FAKE_JOB = shlex.join([sys.executable, str(Path(__file__).with_name("fake_job.py"))])
 
 
 def farm_env(**extra: str) -> dict[str, str]:
@@ -26,10 +27,9 @@ def farm_env(**extra: str) -> dict[str, str]:
     return env
 
 
-def run_farm(*args: str, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
+def run_farm(*args: object, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess:
     """`python -m farm ARGS` from the repository root (text output captured)."""
-    return subprocess.run([sys.executable, "-m", "farm", *map(str, args)], cwd=ROOT, env=env or farm_env(),
-                          text=True, capture_output=True, timeout=timeout)
+    return run_cli("farm", *args, env=env or farm_env(), timeout=timeout)
 
 
 def explain(proc: subprocess.CompletedProcess) -> str:
@@ -45,11 +45,10 @@ def frame_bytes(out: Path) -> dict[int, bytes]:
     return {k: frame_path(out, k).read_bytes() for k in FRAMES if frame_path(out, k).is_file()}
 
 
-def local_frames(tmp_path_factory) -> Path:
+@pytest.fixture(scope="session")
+def local_out(tmp_path_factory) -> Path:
     """The build folder of `python -m farm run farm_tiny --engine local` (`make -j frames`)."""
-    if not _local_out:
-        out = tmp_path_factory.mktemp("farm_local")
-        proc = run_farm("run", SCENE, "--engine", "local", "--out", out)
-        assert proc.returncode == 0, explain(proc)
-        _local_out.append(out)
-    return _local_out[0]
+    out = tmp_path_factory.mktemp("farm_local")
+    proc = run_farm("run", SCENE, "--engine", "local", "--out", out)
+    assert proc.returncode == 0, explain(proc)
+    return out

@@ -19,18 +19,13 @@ from farm import jobs, openjd, settings, slurm
 from farm.settings import FarmError, FarmSettings
 from pipeline.io.exr import read_exr
 from pipeline.scene import load_scene
-from tests.farm_helpers import (FAKE_JOB, FRAMES, ROOT, SCENE, explain, farm_env, frame_bytes, frame_path,
-                                local_frames, run_farm)
+from tests.conftest import ROOT, scene_with, write_scene
+from tests.farm.helpers import FAKE_JOB, FRAMES, SCENE, explain, farm_env, frame_bytes, frame_path, run_farm
 
 needs_openjd = pytest.mark.skipif(
     not (Path(sys.executable).with_name("openjd").is_file() or shutil.which("openjd")),
     reason="needs the Open Job Description CLI: pip install 'openjd-cli>=0.8' (make setup installs it)")
 needs_make = pytest.mark.skipif(shutil.which("make") is None, reason="needs make")
-
-
-@pytest.fixture(scope="module")
-def local_out(tmp_path_factory) -> Path:
-    return local_frames(tmp_path_factory)
 
 
 # --- settings -----------------------------------------------------------------------------------
@@ -127,13 +122,11 @@ def test_a_failing_task_is_retried_once_then_reported_with_its_log(local_out, tm
 
 def _heavier_scene(tmp_path: Path) -> Path:
     """farm_tiny rendered at 640x480, 64 spp: a render that takes seconds, so it can be killed."""
-    text = SCENE.read_text().replace("width = 32", "width = 640").replace("height = 24", "height = 480") \
-                            .replace("spp = 4", "spp = 64")
-    path = tmp_path / "farm_heavy.toml"
-    path.write_text(text)
-    return path
+    heavy = scene_with(load_scene(SCENE), render={"width": 640, "height": 480, "spp": 64}, name="farm_heavy")
+    return write_scene(heavy, tmp_path / "farm_heavy.toml")
 
 
+@pytest.mark.slow
 def test_a_render_killed_mid_frame_leaves_nothing_and_its_rerun_gives_the_same_bytes(tmp_path):
     scene = _heavier_scene(tmp_path)
     reference, killed = tmp_path / "reference", tmp_path / "killed"
@@ -215,6 +208,7 @@ def test_openjd_run_of_one_render_task_matches_the_local_frame(local_out, tmp_pa
     assert frame_bytes(out) == {1: frame_path(local_out, 1).read_bytes()}
 
 
+@pytest.mark.slow
 @needs_openjd
 def test_openjd_engine_renders_the_shot_like_the_local_engine(local_out, tmp_path):
     proc = run_farm("run", SCENE, "--engine", "openjd", "--out", tmp_path)

@@ -1,4 +1,4 @@
-"""ENGINE=slurm for real: a single-node SLURM cluster on localhost (tests/farm_slurm_cluster.py)
+"""ENGINE=slurm for real: a single-node SLURM cluster on localhost (tests/farm/slurm_cluster.py)
 runs the tiny farm shot as a simulation job and two job arrays; the frames must be byte-identical
 to the ENGINE=local frames, a resubmission must skip them, and a frame that fails twice must be
 reported with its log while a frame that fails once is retried."""
@@ -7,9 +7,10 @@ from __future__ import annotations
 import pytest
 
 from farm import jobs
-from tests.farm_helpers import (FAKE_JOB, SCENE, explain, farm_env, frame_bytes, frame_path, local_frames,
-                                run_farm)
-from tests.farm_slurm_cluster import missing_commands, slurm_cluster
+from tests.farm.helpers import FAKE_JOB, SCENE, explain, farm_env, frame_bytes, frame_path, run_farm
+from tests.farm.slurm_cluster import missing_commands, slurm_cluster
+
+pytestmark = pytest.mark.slow  # a cluster start and three job chains: about a minute in all
 
 WAIT_S = 150  # generous: the chain of three jobs takes ~15 s on a 2-core machine
 
@@ -22,11 +23,6 @@ def cluster():
                     "slurm-wlm munge, which `make setup` does)")
     with slurm_cluster() as c:
         yield c
-
-
-@pytest.fixture(scope="module")
-def local_out(tmp_path_factory):
-    return local_frames(tmp_path_factory)
 
 
 def slurm_run(cluster, out, **env: str):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import render_rgba, scene_with
+from tests.conftest import render_rgba, scene_with
 from render.errors import RenderError
 
 R, T = (0.76, 0.75, 0.72), (0.21, 0.19, 0.16)
@@ -89,8 +89,8 @@ def test_white_furnace_render_sheet_shows_r_plus_t(variant, tmp_path):
     from render.fixtures import write_flat_fixture
 
     for r, t in ((R, T), ((0.8, 0.7, 0.5), (0.2, 0.3, 0.5))):
-        scene = scene_with("ref_flat", key_light=0.0, back_light=0.0, background=(1.0, 1.0, 1.0),
-                           reflectance=r, transmittance=t, spp=16)
+        scene = scene_with("ref_flat", render={"key_light": 0.0, "back_light": 0.0, "background": (1.0, 1.0, 1.0),
+                                               "reflectance": r, "transmittance": t, "spp": 16})
         write_flat_fixture(tmp_path / str(r), scene)
         rgba = render_rgba(scene, tmp_path / str(r), variant)
         centre = rgba[16:32, 20:44, :3].reshape(-1, 3).mean(axis=0)

@@ -1,12 +1,11 @@
 """Variant choice and the preview command."""
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 
 from render.errors import RenderError
 from render.variant import KNOWN, choose_variant, requested_variant
+from tests.conftest import DEFAULT_SCENE, run_cli, scene_with
 
 
 def test_environment_variable_overrides_scene_variant():
@@ -25,14 +24,13 @@ def test_auto_choice_logs_the_variant_and_never_crashes_without_cuda(variant):
 def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
     from PIL import Image
 
-    from conftest import scene_with
     from render.fixtures import write_flat_fixture
     from render.frame import render_frame
     from render.preview import write_previews
 
     for step in (0, 1):
-        scene = scene_with("ref_flat", spp=2, background=(0.1 * (step + 1),) * 3)  # frames differ
-        scene = dataclasses.replace(scene, simulation=dataclasses.replace(scene.simulation, steps=1))
+        scene = scene_with("ref_flat", render={"spp": 2, "background": (0.1 * (step + 1),) * 3},  # frames differ
+                           simulation={"steps": 1})
         write_flat_fixture(tmp_path, scene, step)
         render_frame(scene, tmp_path, step, log=lambda s: None, variant=variant)
     write_previews(tmp_path, log=lambda s: None)
@@ -43,9 +41,7 @@ def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
 
 
 def test_frame_outside_the_scenes_steps_is_one_line(tmp_path):
-    from tests.conftest import ROOT, run_cli
-
-    proc = run_cli("render", "frame", str(ROOT / "scenes" / "default.toml"), "--step", "99", "--out", str(tmp_path))
+    proc = run_cli("render", "frame", DEFAULT_SCENE, "--step", "99", "--out", tmp_path)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "[simulation].steps" in lines[0] and "0..40" in lines[0]

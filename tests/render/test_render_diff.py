@@ -2,19 +2,13 @@
 another seed passes; a changed BSDF, a missing texture and a moved camera each fail."""
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from conftest import scene_with
 from render.fixtures import write_torn_fixture
 from render.imagediff import compare, read_rgba
 from render.references import FIXTURES, reference_path, render_shot
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import run_cli, scene_with
 
 
 def _noisy(seed: int, offset: float = 0.0) -> np.ndarray:
@@ -52,7 +46,7 @@ def _reference(shot: str, variant: str) -> np.ndarray:
 
 
 def _render(tmp_path, variant, shot="ref_torn", seed=None, fixture=None, **render):
-    scene = scene_with(shot, seed=seed, **render)
+    scene = scene_with(shot, render=render, simulation={} if seed is None else {"seed": seed})
     dest = tmp_path / f"{shot}_{len(list(tmp_path.iterdir()))}.exr"
     return read_rgba(render_shot(scene, shot, dest, variant=variant, fixture=fixture))[0]
 
@@ -94,9 +88,7 @@ def test_diff_cli_prints_figures_and_exit_code(variant, tmp_path):
     ref = reference_path("ref_flat", variant)
     if not ref.exists():
         pytest.skip("no reference")
-    same = subprocess.run([sys.executable, "-m", "render", "diff", str(ref), str(ref)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)
-    other = subprocess.run([sys.executable, "-m", "render", "diff", str(ref),
-                            str(reference_path("ref_torn", variant))], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    same = run_cli("render", "diff", ref, ref, timeout=60)
+    other = run_cli("render", "diff", ref, reference_path("ref_torn", variant), timeout=60)
     assert same.returncode == 0 and same.stdout.startswith("PASS") and "Holm" in same.stdout
     assert other.returncode == 1 and other.stdout.startswith("FAIL")

@@ -2,35 +2,31 @@
 no frame left behind by an interrupted render."""
 from __future__ import annotations
 
-import os
+import json
 import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import SCENES, scene_with
+from pipeline.io.atomic import write_json
 from pipeline.io.exr import read_exr
-from render.fixtures import write_torn_fixture
+from render.fixtures import write_flat_fixture, write_torn_fixture
+from tests.conftest import ROOT, TEST_SCENES, cli_env, run_cli, scene_with, write_scene
 
-ROOT = Path(__file__).resolve().parents[1]
 
-
-def _cli(*args: str, env_variant: str | None = None, **kw) -> subprocess.CompletedProcess:
-    env = dict(os.environ)
-    if env_variant:
-        env["TEARSHEET_VARIANT"] = env_variant
-    return subprocess.run([sys.executable, "-m", "render", *args], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=120, **kw)
+def _cli(*args: object, env_variant: str | None = None) -> subprocess.CompletedProcess:
+    """`python -m render ARGS`, with TEARSHEET_VARIANT set when `env_variant` is given."""
+    env = cli_env(TEARSHEET_VARIANT=env_variant) if env_variant else None
+    return run_cli("render", *args, env=env, timeout=120)
 
 
 def test_frame_exr_has_rgba_float32_and_header_and_reruns_byte_identical(variant, tmp_path):
     scene = scene_with("ref_torn")
     write_torn_fixture(tmp_path, scene)
-    scene_file = str(SCENES / "ref_torn.toml")
+    scene_file = TEST_SCENES / "ref_torn.toml"
     first = _cli("frame", scene_file, "--step", "0", "--out", str(tmp_path), env_variant=variant)
     assert first.returncode == 0, first.stderr
     assert f"variant: {variant}" in first.stdout and "Msamples/s" in first.stdout
@@ -57,7 +53,7 @@ def test_preview_switch_renders_quarter_size_at_few_samples(variant, tmp_path):
 
 
 def test_missing_manifest_is_one_line_error(tmp_path):
-    result = _cli("frame", str(SCENES / "ref_flat.toml"), "--step", "0", "--out", str(tmp_path))
+    result = _cli("frame", TEST_SCENES / "ref_flat.toml", "--step", "0", "--out", tmp_path)
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "manifest.json: missing" in result.stderr
     assert "Traceback" not in result.stderr
@@ -67,8 +63,6 @@ def test_failure_inside_render_leaves_no_exr(variant, tmp_path, monkeypatch):
     import render.frame as frame
 
     scene = scene_with("ref_flat")
-    from render.fixtures import write_flat_fixture
-
     write_flat_fixture(tmp_path, scene)
 
     def broken(*args, **kw):
@@ -82,23 +76,17 @@ def test_failure_inside_render_leaves_no_exr(variant, tmp_path, monkeypatch):
 
 def test_killed_render_leaves_no_exr(variant, tmp_path):
     scene = scene_with("ref_flat")
-    from render.fixtures import write_flat_fixture
-
     write_flat_fixture(tmp_path, scene)
-    long_scene = tmp_path / "long.toml"
-    long_scene.write_text((SCENES / "ref_flat.toml").read_text().replace("spp = 32", "spp = 4096")
-                          .replace("width = 64", "width = 320").replace("height = 48", "height = 240"))
-    from pipeline.scene import load_scene
-    from pipeline.io.atomic import write_json
-    import json
+    long = scene_with(scene, render={"spp": 4096, "width": 320, "height": 240}, name="long")
+    long_scene = write_scene(long, tmp_path / "long.toml")
 
     manifest = tmp_path / "tex" / "step_0000" / "manifest.json"
     m = json.loads(manifest.read_text())
-    m["scene_digest"] = load_scene(long_scene).stage_digest("texture")
+    m["scene_digest"] = long.stage_digest("texture")
     write_json(manifest, m)
-    env = dict(os.environ, TEARSHEET_VARIANT=variant)
     proc = subprocess.Popen([sys.executable, "-m", "render", "frame", str(long_scene), "--step", "0",
-                             "--out", str(tmp_path)], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+                             "--out", str(tmp_path)], cwd=ROOT, env=cli_env(TEARSHEET_VARIANT=variant),
+                            stdout=subprocess.PIPE, text=True)
     try:
         for line in proc.stdout:
             if "rendering" in line:

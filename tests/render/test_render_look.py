@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from conftest import render_rgba, scene_with
+from tests.conftest import render_rgba, scene_with
 from render.assemble import LOOK
 from render.fixtures import write_flat_fixture
 
@@ -12,8 +12,8 @@ from render.fixtures import write_flat_fixture
 def test_back_light_only_sheet_bright_when_translucent_dark_when_opaque(variant, tmp_path):
     values = {}
     for t in ((0.21, 0.19, 0.16), (0.0, 0.0, 0.0)):
-        scene = scene_with("ref_flat", key_light=0.0, back_light=2.0, background=(0.0, 0.0, 0.0),
-                           transmittance=t, spp=8)
+        scene = scene_with("ref_flat", render={"key_light": 0.0, "back_light": 2.0, "background": (0.0, 0.0, 0.0),
+                                               "transmittance": t, "spp": 8})
         write_flat_fixture(tmp_path / str(t), scene)
         values[t] = render_rgba(scene, tmp_path / str(t), variant)[16:32, 20:44, :3].mean(axis=(0, 1))
     assert np.all(values[(0.21, 0.19, 0.16)] > 0.02)
@@ -27,7 +27,8 @@ def test_lights_are_outside_the_view_so_background_surrounds_the_sheet(variant):
     from render.assemble import scene_dict
 
     for size in ((64, 48), (48, 64), (64, 64), (96, 48)):
-        scene = scene_with("ref_flat", width=size[0], height=size[1], spp=4, background=(0.18, 0.18, 0.18))
+        scene = scene_with("ref_flat", render={"width": size[0], "height": size[1], "spp": 4,
+                                               "background": (0.18, 0.18, 0.18)})
         mi.set_variant(variant)
         image = np.array(mi.render(mi.load_dict(scene_dict(scene, None)), spp=4))
         np.testing.assert_allclose(image[:, :, :3], 0.18, rtol=1e-5)
@@ -35,7 +36,7 @@ def test_lights_are_outside_the_view_so_background_surrounds_the_sheet(variant):
 
 def test_derived_camera_frames_the_sheet_with_margin(variant, tmp_path):
     """Sheet pixels are paper-bright inside, and a border of background remains on every side."""
-    scene = scene_with("ref_flat", spp=8)
+    scene = scene_with("ref_flat", render={"spp": 8})
     write_flat_fixture(tmp_path, scene)
     rgba = render_rgba(scene, tmp_path, variant)
     lum = rgba[:, :, :3].mean(axis=2)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from conftest import render_rgba, scene_with
+from tests.conftest import render_rgba, scene_with
 from render.assemble import camera
 from render.fixtures import RIBBON_FRACTION, write_torn_fixture
 
@@ -26,7 +26,7 @@ def _lum(rgba, scene, x, y):
 
 
 def test_alpha_zero_shows_background_alpha_one_shows_paper(variant, tmp_path):
-    scene = scene_with("ref_torn", width=128, height=96, spp=32)
+    scene = scene_with("ref_torn", render={"width": 128, "height": 96, "spp": 32})
     zeros = lambda u, v: np.zeros_like(u)  # noqa: E731
     ones = lambda u, v: np.ones_like(u)  # noqa: E731
     write_torn_fixture(tmp_path, scene, alpha_per_side=(zeros, ones))
@@ -44,7 +44,7 @@ def test_alpha_zero_shows_background_alpha_one_shows_paper(variant, tmp_path):
 def test_alpha_map_is_not_flipped(variant, tmp_path):
     """An alpha map opaque only for u < 0.5 and v < 0.5 shows paper on the ribbon's lower half
     (u = y / H) next to the sheet (v = 0 at the sheet side), nowhere else."""
-    scene = scene_with("ref_torn", width=128, height=96, spp=32)
+    scene = scene_with("ref_torn", render={"width": 128, "height": 96, "spp": 32})
     quadrant = lambda u, v: ((u < 0.5) & (v < 0.5)).astype(np.float32)  # noqa: E731
     write_torn_fixture(tmp_path, scene, alpha=quadrant)
     rgba = render_rgba(scene, tmp_path, variant)

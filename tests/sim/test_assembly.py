@@ -9,8 +9,7 @@ import scipy.sparse as sp
 from pipeline.sim.assembly import lower_matrix, lower_pattern, natural_positions
 from pipeline.sim.fem import element_matrices, stiffness_matrix
 from pipeline.sim.mesh import jittered_mesh
-
-E, NU, T = 4.0e9, 0.3, 1.0e-4
+from tests.conftest import E, NU, T
 
 
 @pytest.mark.parametrize("model", ["cst", "truss"])

@@ -6,21 +6,9 @@ import pytest
 
 from pipeline.sim.fem import (assemble, bar_stiffness, element_stress, stiffness_matrix,
                           truss_stiffness)
-from pipeline.sim.mesh import boundary_half_edges, grid_mesh, jittered_mesh
+from pipeline.sim.mesh import grid_mesh, jittered_mesh
 from pipeline.sim.solver import solve_static
-
-E, NU, T = 4.0e9, 0.3, 1.0e-4
-
-
-def _tension_loads(points, tris, length, traction):
-    """Consistent nodal forces (N) of a uniform x-traction (Pa) on the edge x = length."""
-    f = np.zeros(2 * len(points))
-    for a, b in boundary_half_edges(tris):
-        if np.isclose(points[a, 0], length) and np.isclose(points[b, 0], length):
-            half = 0.5 * traction * T * abs(points[b, 1] - points[a, 1])
-            f[2 * a] += half
-            f[2 * b] += half
-    return f
+from tests.conftest import E, NU, T, tension_loads
 
 
 @pytest.mark.parametrize("mesh_kind", ["grid", "jittered"])
@@ -29,7 +17,7 @@ def test_patch_uniform_tension_is_exact(mesh_kind):
     mesh = grid_mesh(L, H, 10) if mesh_kind == "grid" else jittered_mesh(L, H, 10, 0.3, np.random.default_rng(3))
     p, t = mesh.rest, mesh.tris
     K = stiffness_matrix(p, t, "cst", E, NU, T)
-    f = _tension_loads(p, t, L, s)
+    f = tension_loads(p, t, L, s, T)
     prescribed = np.zeros(2 * len(p), dtype=bool)
     prescribed[0::2] = np.isclose(p[:, 0], 0.0)  # u_x = 0 on the left edge
     corner = int(np.flatnonzero(np.isclose(p[:, 0], 0.0) & np.isclose(p[:, 1], 0.0))[0])

@@ -9,8 +9,7 @@ from pipeline.sim.fracture import (barycentric_matrices, nodal_forces, outer_ove
                                select_break, separation_tensor, split_stress)
 from pipeline.sim.mesh import boundary_half_edges, jittered_mesh, signed_areas
 from pipeline.sim.solver import solve_static
-
-E, NU, T = 4.0e9, 0.3, 1.0e-4
+from tests.conftest import E, NU, T
 
 
 def _random_triangles(rng, m):

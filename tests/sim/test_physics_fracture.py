@@ -4,7 +4,6 @@ paper's method bit for bit."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,26 +12,8 @@ from pipeline.sim import convergence as cv
 from pipeline.sim import simulate as sim
 from pipeline.sim.fracture import select_break, select_breaks, toughness_principal
 from pipeline.sim.mesh import mesh_problems
-from pipeline.scene import parse_scene_text
-from pipeline.sim.stage import Step, step_files
-
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_TEXT = (ROOT / "scenes" / "default.toml").read_text()
-
-
-def scene_with(material: str = "", simulation: str = "", text: str = DEFAULT_TEXT, name: str = "t.toml"):
-    """The default scene with extra `[material]` and `[simulation]` lines."""
-    text = text.replace('model = "cst"', 'model = "cst"\n' + material).replace("seed = 1", "seed = 1\n" + simulation)
-    return parse_scene_text(text, name)
-
-
-def run_steps(scene, steps: int):
-    state = sim.initial_state(scene)
-    reports = []
-    for k in range(1, steps + 1):
-        state, rep = sim.step(state, scene, k)
-        reports.append(rep)
-    return state, reports
+from pipeline.sim.stage import Step, simulate, step_files
+from tests.conftest import run_steps, scene_with
 
 
 def crack_axis_angle(state, fibre_deg: float) -> float:
@@ -51,9 +32,9 @@ def crack_axis_angle(state, fibre_deg: float) -> float:
 
 def test_formation_zero_and_stiffness_ratio_one_reproduce_the_isotropic_result_bit_for_bit():
     plain = scene_with()
-    explicit = scene_with('stiffness_ratio = 1.0\nfibre_angle = 30.0\nformation_amplitude = 0.0\n'
-                          'formation_length = 0.02\ntoughness_ratio = 1.0\ncriterion = "paper"',
-                          "max_breaks_per_step = 1", name="t2.toml")
+    explicit = scene_with(material={"stiffness_ratio": 1.0, "fibre_angle": 30.0, "formation_amplitude": 0.0,
+                                    "formation_length": 0.02, "toughness_ratio": 1.0, "criterion": "paper"},
+                          simulation={"max_breaks_per_step": 1}, name="t2")
     a, ra = run_steps(plain, 12)
     b, rb = run_steps(explicit, 12)
     assert any(r.broken for r in ra)
@@ -94,13 +75,12 @@ def test_low_toughness_along_the_fibres_turns_the_opening_normal_across_them():
 def test_sheet_pulled_at_45_degrees_to_the_fibres_tears_closer_to_them():
     """The default set-up pulls along x; isotropic sheets tear across the pull (along y), 45° from
     fibres at 45°. Fibres (stiffer and easier to split along) pull the crack towards them."""
-    base = DEFAULT_TEXT.replace('mesh = "grid"', 'mesh = "jittered"')
     iso, aniso = [], []
     for seed in range(4):
-        text = base.replace("seed = 1", f"seed = {seed}")
-        for out, mat in ((iso, "fibre_angle = 45.0"),
-                         (aniso, "fibre_angle = 45.0\nstiffness_ratio = 2.0\ntoughness_ratio = 3.0")):
-            state, _ = run_steps(scene_with(mat, text=text), 25)
+        base = scene_with(sheet={"mesh": "jittered"}, simulation={"seed": seed})
+        for out, mat in ((iso, {"fibre_angle": 45.0}),
+                         (aniso, {"fibre_angle": 45.0, "stiffness_ratio": 2.0, "toughness_ratio": 3.0})):
+            state, _ = run_steps(scene_with(base, material=mat), 25)
             assert state.cracks
             out.append(crack_axis_angle(state, 45.0))
     assert np.mean(iso) > np.mean(aniso) + 10.0, (iso, aniso)
@@ -108,6 +88,7 @@ def test_sheet_pulled_at_45_degrees_to_the_fibres_tears_closer_to_them():
 
 # --- mesh convergence ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_length_scaled_crack_paths_converge_under_refinement():
     """The default scene (loads spread over 1 cm, jittered meshes of ≈1k, 4k, 15k nodes): the
     Hausdorff distance between the crack paths of successive resolutions decreases."""
@@ -130,8 +111,8 @@ def test_ramped_load_breaks_nothing_until_it_is_large_enough():
     _, (first, *_) = run_steps(full, 1)
     tau = full.material.toughness
     threshold = tau / first.zeta_max.max()  # ζ is linear in the load on the unbroken sheet
-    ramp = parse_scene_text(DEFAULT_TEXT.replace("force = [-20.0, 0.0]", "force = [-20.0, 0.0]\nkeys = [[0, 0.0], [20, 1.0]]")
-                       .replace("force = [20.0, 0.0]", "force = [20.0, 0.0]\nkeys = [[0, 0.0], [20, 1.0]]"), "ramp.toml")
+    ramped = [dict(f, keys=[[0, 0.0], [20, 1.0]]) for f in full.document()["loads"]["force"]]  # every force
+    ramp = scene_with(full, loads={"force": ramped}, name="ramp")
     _, reports = run_steps(ramp, 20)
     first_break = next(r.step for r in reports if r.broken)
     scale = lambda k: k / 20.0  # noqa: E731
@@ -141,12 +122,11 @@ def test_ramped_load_breaks_nothing_until_it_is_large_enough():
 
 
 def test_moving_grips_tear_the_sheet_like_forces():
-    text = DEFAULT_TEXT.replace("[[loads.force]]\nat = [0.136, 0.210]\nforce = [-20.0, 0.0]",
-                                "[[loads.grip]]\nat = [0.136, 0.210]\ndisplacement = [-2.0e-4, 0.0]")
-    text = text.replace("[[loads.force]]\nat = [0.161, 0.210]\nforce = [20.0, 0.0]",
-                        "[[loads.grip]]\nat = [0.161, 0.210]\ndisplacement = [2.0e-4, 0.0]\nkeys = [[0, 1.0], [100, 1.0]]")
-    scene = parse_scene_text(text, "grip.toml")
-    state0 = sim.initial_state(scene)
+    scene = scene_with(loads={"force": None,  # the two forces become grips where they pulled
+                              "grip": [{"at": [0.136, 0.210], "displacement": [-2.0e-4, 0.0]},
+                                       {"at": [0.161, 0.210], "displacement": [2.0e-4, 0.0],
+                                        "keys": [[0, 1.0], [100, 1.0]]}]}, name="grip")
+    state0 = next(simulate(scene)).state
     g = np.flatnonzero(state0.grip >= 0)
     state, reports = run_steps(scene, 15)
     assert any(r.broken for r in reports)
@@ -156,24 +136,25 @@ def test_moving_grips_tear_the_sheet_like_forces():
 
 
 def test_several_far_apart_nodes_break_in_one_step():
-    low = DEFAULT_TEXT.replace("toughness = 5.0", "toughness = 2.0")
-    scene = scene_with(simulation="max_breaks_per_step = 4", text=low)
+    low = scene_with(material={"toughness": 2.0})
+    scene = scene_with(low, simulation={"max_breaks_per_step": 4})
     state, reports = run_steps(scene, 6)
     multi = [r for r in reports if len(r.breaks) > 1]
     assert multi
-    h = sim.local_element_size(sim.initial_state(scene).mesh).max()
+    h = sim.local_element_size(next(simulate(scene)).state.mesh).max()
     for r in multi:
         rest = state.mesh.rest[[b.node for b in r.breaks]]
         d = np.linalg.norm(rest[:, None] - rest[None], axis=-1)[np.triu_indices(len(rest), 1)]
         assert d.min() > 2.9 * h * 0.5  # no two share a star
     assert mesh_problems(state.mesh) == []
-    one, _ = run_steps(scene_with(text=low), 6)
+    one, _ = run_steps(low, 6)
     assert sum(len(c.groups) for c in state.cracks) > sum(len(c.groups) for c in one.cracks)
 
 
 def test_formation_changes_the_tear_and_is_seeded():
-    a, _ = run_steps(scene_with("formation_amplitude = 0.5\nformation_length = 0.02"), 15)
-    b, _ = run_steps(scene_with("formation_amplitude = 0.5\nformation_length = 0.02", name="again.toml"), 15)
+    formation = {"formation_amplitude": 0.5, "formation_length": 0.02}
+    a, _ = run_steps(scene_with(material=formation), 15)
+    b, _ = run_steps(scene_with(material=formation, name="again"), 15)
     plain, _ = run_steps(scene_with(), 15)
     assert a.mesh.pos.tobytes() == b.mesh.pos.tobytes()
     assert a.mesh.pos.shape != plain.mesh.pos.shape or not np.array_equal(a.mesh.pos, plain.mesh.pos)

@@ -1,4 +1,4 @@
-"""Orthotropic plane stress (pipeline.material): patch tests against the analytic compliance, the
+"""Orthotropic plane stress (pipeline.sim.material): patch tests against the analytic compliance, the
 isotropic limit bit for bit, and the truss model's directional modulus."""
 from __future__ import annotations
 
@@ -12,9 +12,7 @@ from pipeline.sim.material import Orthotropic, orthotropic_law
 from pipeline.sim.mesh import grid_mesh, jittered_mesh
 from pipeline.scene import Material
 from pipeline.sim.solver import solve_static
-from tests.test_fem import _tension_loads
-
-E, NU, T = 4.0e9, 0.3, 1.0e-4
+from tests.conftest import E, NU, T, tension_loads
 
 
 def _law(ratio: float, angle_deg: float) -> Orthotropic:
@@ -50,8 +48,6 @@ def test_stiffness_ratio_one_is_the_isotropic_path():
     np.testing.assert_allclose(iso.matrix(), plane_stress_matrix(E, NU), rtol=0, atol=1e-12 * E)
 
 
-
-
 @pytest.mark.parametrize("angle", [0.0, 90.0, 30.0])  # along, across and rotated fibres
 @pytest.mark.parametrize("mesh_kind", ["grid", "jittered"])
 def test_orthotropic_patch_uniform_tension_gives_analytic_strains(angle, mesh_kind):
@@ -60,7 +56,7 @@ def test_orthotropic_patch_uniform_tension_gives_analytic_strains(angle, mesh_ki
     p, t = mesh.rest, mesh.tris
     law = _law(2.5, angle)
     K = stiffness_matrix(p, t, "cst", E, NU, T, law)
-    f = _tension_loads(p, t, L, s)
+    f = tension_loads(p, t, L, s, T)
     # ε = S σ with σ = (s, 0, 0): prescribe the exact displacement on the left edge (which carries the
     # reaction traction) so shear coupling of rotated fibres is free; the rest follows from F = K u.
     exact = p @ _analytic_strain(law, np.array([[s, 0.0], [0.0, 0.0]])).T  # u = ε x (symmetric gradient)

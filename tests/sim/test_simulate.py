@@ -10,25 +10,22 @@ from pipeline.sim import simulate as sim
 from pipeline.sim.cracks import sides
 from pipeline.sim.mesh import components, mesh_problems, signed_areas
 from pipeline.io.ply import read_ply
-from pipeline.scene import load_scene, parse_scene_text
-from pipeline.sim.stage import run
-from tests.conftest import MINIMAL_SCENE, ROOT
-
-DEFAULT = ROOT / "scenes" / "default.toml"
+from pipeline.scene import load_scene
+from pipeline.sim.stage import run, simulate
+from tests.conftest import DEFAULT_SCENE, ROOT, cli_env, run_cli, scene_with
 
 
 @pytest.fixture(scope="module")
 def default_run(tmp_path_factory):
     """The default scene simulated twice into two folders through the CLI."""
-    from tests.conftest import run_cli
     outs = [tmp_path_factory.mktemp(f"run{i}") for i in range(2)]
-    procs = [run_cli("pipeline", "simulate", str(DEFAULT), "--out", str(o), check=True) for o in outs]
+    procs = [run_cli("pipeline", "simulate", str(DEFAULT_SCENE), "--out", str(o), check=True) for o in outs]
     return outs, procs
 
 
 def test_default_scene_writes_every_step_and_logs_each(default_run):
     (out, _), (proc, _) = default_run
-    steps = load_scene(DEFAULT).simulation.steps
+    steps = load_scene(DEFAULT_SCENE).simulation.steps
     for k in range(steps + 1):
         assert (out / "sim" / f"step_{k:04d}.ply").is_file()
         assert (out / "sim" / f"step_{k:04d}.cracks.json").is_file()
@@ -49,7 +46,7 @@ def test_two_runs_give_byte_identical_files(default_run):
 
 def test_default_scene_tears_visibly(default_run):
     (out, _), _ = default_run
-    steps = load_scene(DEFAULT).simulation.steps
+    steps = load_scene(DEFAULT_SCENE).simulation.steps
     fields, faces = read_ply(out / "sim" / f"step_{steps:04d}.ply")
     record = json.loads((out / "sim" / f"step_{steps:04d}.cracks.json").read_text())
     total = sum(c["s"][-1] - c["s"][0] for c in record["cracks"])
@@ -71,14 +68,14 @@ def test_step_ply_has_the_contracted_fields(default_run):
     assert faces.shape[1] == 3
     assert (fields["z"] == 0).all()
     assert fields["u"].min() >= 0 and fields["u"].max() <= 1 and fields["v"].min() >= 0 and fields["v"].max() <= 1
-    assert fields["zeta_max"].max() > load_scene(DEFAULT).material.toughness  # a node broke at step 5
+    assert fields["zeta_max"].max() > load_scene(DEFAULT_SCENE).material.toughness  # a node broke at step 5
     zero, _ = read_ply(out / "sim" / "step_0000.ply")
     assert (zero["zeta_max"] == 0).all() and (zero["sigma_max"] == 0).all()
 
 
 def test_crack_records_are_consistent_and_stable_across_steps(default_run):
     (out, _), _ = default_run
-    scene = load_scene(DEFAULT)
+    scene = load_scene(DEFAULT_SCENE)
     previous = {}
     for k in range(scene.simulation.steps + 1):
         record = json.loads((out / "sim" / f"step_{k:04d}.cracks.json").read_text())
@@ -106,14 +103,14 @@ def test_crack_records_are_consistent_and_stable_across_steps(default_run):
 @pytest.mark.parametrize("mesh_kind, model, seed", [("grid", "cst", 1), ("jittered", "cst", 2),
                                                      ("jittered", "truss", 3), ("jittered", "cst", 5)])
 def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
-    text = DEFAULT.read_text().replace('mesh = "grid"', f'mesh = "{mesh_kind}"').replace(
-        'model = "cst"', f'model = "{model}"').replace("seed = 1", f"seed = {seed}").replace("steps = 40", "steps = 30")
-    scene = parse_scene_text(text, "variant.toml")
-    state = sim.initial_state(scene)
-    area0 = signed_areas(state.mesh.rest, state.mesh.tris).sum()
+    scene = scene_with(sheet={"mesh": mesh_kind}, material={"model": model}, simulation={"seed": seed, "steps": 30},
+                       name="variant")
+    steps = simulate(scene)
+    mesh0 = next(steps).state.mesh
+    area0 = signed_areas(mesh0.rest, mesh0.tris).sum()
     breaks = 0
-    for k in range(1, scene.simulation.steps + 1):
-        state, report = sim.step(state, scene, k)
+    for s in steps:
+        k, state, report = s.index, s.state, s.report
         breaks += report.broken is not None
         assert mesh_problems(state.mesh) == [], f"step {k}"
         assert abs(signed_areas(state.mesh.rest, state.mesh.tris).sum() - area0) <= 1e-12 * area0
@@ -127,12 +124,13 @@ def test_mesh_is_valid_after_every_fracture(mesh_kind, model, seed):
 
 
 def test_loose_piece_is_held_without_nan_and_reported(tmp_path):
-    scene = parse_scene_text(MINIMAL_SCENE.replace("steps = 3", "steps = 25"), "mini.toml")
+    scene = scene_with("minimal", simulation={"steps": 25})
     lines = []
-    state = sim.initial_state(scene)
     held_seen = False
-    for k in range(1, scene.simulation.steps + 1):
-        state, report = sim.step(state, scene, k)
+    for s in simulate(scene):
+        if s.index == 0:
+            continue
+        state, report = s.state, s.report
         assert np.isfinite(state.mesh.pos).all()
         held_seen |= report.held_pieces > 0
         fresh, count = sim.held_nodes(state.mesh, state.anchored)
@@ -162,19 +160,19 @@ def test_outputs_have_ordinary_file_permissions(default_run):
         assert p.stat().st_mode & 0o777 == FILE_MODE, p
 
 
-def test_keeping_freed_blocks_changes_no_result(tmp_path):
+def test_keeping_freed_blocks_changes_no_result(tmp_path, scene_file):
     """The allocator tuning of `python -m pipeline simulate` (pipeline.sim.heap) gives the same bytes."""
     import subprocess
     import sys
 
-    scene = tmp_path / "s.toml"
-    scene.write_text(MINIMAL_SCENE)
+    scene = scene_file()
     code = ("import sys; from pipeline.sim.heap import keep_freed_blocks; from pipeline.scene import load_scene; "
             "from pipeline.sim.stage import run; tune = sys.argv[1] == '1'; "
             "assert keep_freed_blocks() if tune else True; run(load_scene(sys.argv[2]), sys.argv[3], log=lambda s: None)")
     outs = []
     for tune in ("0", "1"):
         out = tmp_path / f"out{tune}"
-        subprocess.run([sys.executable, "-c", code, tune, str(scene), str(out)], check=True)
+        subprocess.run([sys.executable, "-c", code, tune, str(scene), str(out)], cwd=ROOT, env=cli_env(),
+                       check=True)
         outs.append(sorted((p.name, p.read_bytes()) for p in (out / "sim").glob("step_*")))
     assert outs[0] == outs[1] and len(outs[0]) > 2

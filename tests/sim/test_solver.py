@@ -12,8 +12,7 @@ from pipeline.sim import solver
 from pipeline.sim.fem import stiffness_matrix
 from pipeline.sim.mesh import jittered_mesh
 from pipeline.sim.remesh import break_node
-
-E, NU, T = 4.0e9, 0.3, 1.0e-4
+from tests.conftest import E, NU, T
 
 
 def _problem(mesh):

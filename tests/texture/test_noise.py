@@ -1,4 +1,4 @@
-"""Perlin noise and turbulence (pipeline/noise.py): lattice zeros, bounds, seeding, the literal sum."""
+"""Perlin noise and turbulence (pipeline/texture/noise.py): lattice zeros, bounds, seeding, the literal sum."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""Mitered ribbon geometry (pipeline/ribbon.py): shared joint edges, no overlaps, bounded sharp bends."""
+"""Mitered ribbon geometry (pipeline/texture/ribbon.py): shared joint edges, no overlaps, bounded sharp bends."""
 import numpy as np
 import pytest
 import shapely

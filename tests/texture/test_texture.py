@@ -1,11 +1,8 @@
-"""The texture stage (pipeline/texture.py, texture_sheet.py) on real simulation steps of the default
+"""The texture stage (pipeline/texture/) on real simulation steps of the default
 scene: complementary sides, exact tiling at zero gap, temporal coherence, resolution, area
 conservation of the trimmed sheet, bad input and the CLI."""
 import json
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +15,7 @@ from pipeline.io.exr import read_exr
 from pipeline.io.ply import read_ply
 from pipeline.scene import SceneError, load_scene
 from pipeline.sim.stage import run
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.conftest import DEFAULT_SCENE, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +23,7 @@ def sim(tmp_path_factory):
     """(scene, out dir) with the default scene simulated into out/sim."""
     d = tmp_path_factory.mktemp("texture")
     scene_path = d / "default.toml"
-    shutil.copy(ROOT / "scenes" / "default.toml", scene_path)
+    shutil.copy(DEFAULT_SCENE, scene_path)
     scene = load_scene(scene_path)
     out = d / "out"
     run(scene, out, log=lambda s: None)
@@ -262,15 +258,14 @@ def test_cracks_file_that_disagrees_with_the_mesh_is_a_scene_error(sim):
 
 # --- the command line -------------------------------------------------------------------------
 
-def cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "pipeline", "texture", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=60)
+def texture_cli(*args):
+    return run_cli("pipeline", "texture", *args, timeout=60)
 
 
 def test_cli_smoke_on_the_default_scene(sim):
     scene, out = sim
     k = last_step(scene)
-    res = cli(scene.path, "--step", k, "--out", out)
+    res = texture_cli(scene.path, "--step", k, "--out", out)
     assert res.returncode == 0, res.stderr
     folder = out / "tex" / f"step_{k:04d}"
     m = json.loads((folder / "manifest.json").read_text())
@@ -317,7 +312,7 @@ def test_cli_missing_step_file_fails_with_one_line_and_no_output(sim, tmp_path):
     scene, out = copy_sim(sim, tmp_path)
     k = last_step(scene)
     (out / "sim" / f"step_{k:04d}.ply").unlink()
-    assert_failed_cleanly(cli(scene.path, "--step", k, "--out", out), out, "no such step file")
+    assert_failed_cleanly(texture_cli(scene.path, "--step", k, "--out", out), out, "no such step file")
 
 
 def test_cli_cracks_file_that_disagrees_with_the_mesh_fails_cleanly(sim, tmp_path):
@@ -327,11 +322,11 @@ def test_cli_cracks_file_that_disagrees_with_the_mesh_fails_cleanly(sim, tmp_pat
     record = json.loads(path.read_text())
     record["cracks"][0]["sides"][0][0] = record["n_vertices"] + 3
     path.write_text(json.dumps(record))
-    assert_failed_cleanly(cli(scene.path, "--step", k, "--out", out), out, "outside the step mesh")
+    assert_failed_cleanly(texture_cli(scene.path, "--step", k, "--out", out), out, "outside the step mesh")
     record["cracks"][0]["sides"][0][0] = 0
     record["cracks"][0]["sides"][1].pop()
     path.write_text(json.dumps(record))
-    assert_failed_cleanly(cli(scene.path, "--step", k, "--out", out), out, "one per value of s")
+    assert_failed_cleanly(texture_cli(scene.path, "--step", k, "--out", out), out, "one per value of s")
 
 
 def test_ribbons_and_trimmed_sheet_move_with_the_paper(sim):
