@@ -26,7 +26,7 @@ DIGEST     = $(OUT)/digests/$(1)
 STEPS = $(shell $(PY) -m pipeline steps $(SCENE))
 STEP_IDS = $(shell seq -f '%04g' 0 $(STEPS))
 
-.PHONY: help setup setup-system setup-python test sim textures frames preview previews references bench farm clean
+.PHONY: help setup setup-system setup-python lock test sim textures frames preview previews references bench farm clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | expand -t 14
@@ -45,11 +45,30 @@ setup-system: ## apt-get the system libraries (root, or sudo when available)
 
 setup-python: $(VENV)/.installed ## the Python package and its dependencies, editable, in .venv/
 
-$(VENV)/.installed: pyproject.toml
+# Exact versions from the lock (requirements.lock, `make lock`), so every machine computes alike;
+# PIP_CONSTRAINT also pins what the editable build itself installs. The lock used is kept beside
+# the stamp, for the test that checks the installed versions against it.
+LOCK        := requirements.lock
+EXTRAS      := test,fast
+LOCK_EXTRAS := test,fast,contact,denoise
+$(VENV)/.installed: pyproject.toml $(LOCK)
 	python3 -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,fast]'
+	PIP_CONSTRAINT=$(CURDIR)/$(LOCK) $(PY) -m pip install -q --upgrade pip setuptools
+	PIP_CONSTRAINT=$(CURDIR)/$(LOCK) $(PY) -m pip install -q -e '.[$(EXTRAS)]'
+	cp $(LOCK) $(VENV)/installed.lock
 	touch $@
+
+lock: ## re-resolve the newest allowed versions into requirements.lock (then rerun tests, make references)
+	@rm -rf build/lock && python3 -m venv build/lock/venv
+	build/lock/venv/bin/python -m pip install -q --upgrade pip setuptools
+	build/lock/venv/bin/python -m pip install -q '.[$(LOCK_EXTRAS)]'
+	@{ echo "# Exact versions for \`make setup\` (pip constraints), made by \`make lock\` on Python $$(build/lock/venv/bin/python -c 'import platform; print(platform.python_version())')"; \
+	   echo "# from pyproject.toml's ranges with the extras [$(LOCK_EXTRAS)]. A new lock can change output bytes:"; \
+	   echo "# rerun make test and regenerate the image references (make references) in the same change."; \
+	   build/lock/venv/bin/python -m pip freeze --all | grep -iv '^tearsheet[ =@]' | LC_ALL=C sort -f; } > build/lock/$(LOCK)
+	mv build/lock/$(LOCK) $(LOCK)
+	@rm -rf build/lock
+	@echo "$(LOCK): $$(grep -vc '^#' $(LOCK)) pinned packages"
 
 test: $(VENV)/.installed ## run the test suite
 	$(PY) -m pytest -q

@@ -44,6 +44,10 @@ def _report(scene: Any, scene_path: Path, out: Path, started: float, verdict: st
     for f in failed:
         print(f"{'failed' if verdict == 'failed' else 'missing'}: {f.line(verdict)}", file=sys.stderr, flush=True)
     valid = n - sum(len(f.frames) for f in failed)
+    groups = jobs.version_groups(scene, out)
+    if len(groups) > 1:  # frames of one shot from different installs need not match byte for byte
+        print("warning: the frames were made by different versions: "
+              + "; ".join(f"frames {frames}: {versions}" for frames, versions in groups), file=sys.stderr, flush=True)
     _log(f"farm: {valid}/{n} frame(s) valid in {Layout(out).frames_dir} ({time.monotonic() - started:.1f} s)")
     return 1 if failed else 0
 

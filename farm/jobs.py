@@ -198,3 +198,33 @@ def failures(scene: Any, scene_path: Path, out: Path) -> list[Failure]:
         culprit = texture if not output_is_valid(texture, scene) else render
         result.append(Failure((step,), culprit.stage, log_path(culprit)))
     return result
+
+
+def _ranges(steps: list[int]) -> str:
+    """"0-3, 7, 9-10" for [0, 1, 2, 3, 7, 9, 10]."""
+    parts, start = [], None
+    for i, k in enumerate(steps):
+        if start is None:
+            start = k
+        if i + 1 == len(steps) or steps[i + 1] != k + 1:
+            parts.append(str(start) if start == k else f"{start}-{k}")
+            start = None
+    return ", ".join(parts)
+
+
+def version_groups(scene: Any, out: Path) -> list[tuple[str, str]]:
+    """The frames of `scene` in `out`, grouped by the versions in their headers (`*_version`
+    attributes): [(frame ranges, "name version ..."), ...], one entry when every frame was made by
+    the same install. Frames that are missing or unreadable are left out (`failures` reports them)."""
+    groups: dict[str, list[int]] = {}
+    for step in range(scene.simulation.steps + 1):
+        path = output_path(Task("render", Path(), out, step))
+        if not path.is_file():
+            continue
+        try:
+            _, header = read_exr(path)
+        except (ExrError, OSError):
+            continue
+        versions = " ".join(f"{k[:-len('_version')]} {v}" for k, v in sorted(header.items()) if k.endswith("_version"))
+        groups.setdefault(versions or "(no versions recorded)", []).append(step)
+    return [(_ranges(steps), versions) for versions, steps in sorted(groups.items(), key=lambda g: g[1][0])]

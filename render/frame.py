@@ -12,6 +12,7 @@ import numpy as np
 
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import Layout
+from pipeline.io.versions import stage_versions
 
 from .assemble import camera, scene_dict
 from .inputs import read_step
@@ -47,12 +48,16 @@ class FrameStats:
 
 
 def frame_header(scene: Any, variant: str, spp: int, step: int, preview: bool) -> dict[str, str]:
-    """The EXR header attributes of a frame (strings; nothing that changes from run to run)."""
+    """The EXR header attributes of a frame (strings; nothing that changes from run to run), with
+    the versions of tearsheet and of the libraries that rendered it (`<name>_version`)."""
     import mitsuba as mi
 
-    return {"variant": variant, "spp": str(spp), "seed": str(scene.simulation.seed),
-            "scene_digest": scene.digest, "scene": scene.name, "step": str(step),
-            "preview": "1" if preview else "0", "mitsuba_version": mi.__version__}
+    header = {"variant": variant, "spp": str(spp), "seed": str(scene.simulation.seed),
+              "scene_digest": scene.digest, "scene": scene.name, "step": str(step),
+              "preview": "1" if preview else "0"}
+    header.update({f"{name}_version": version for name, version in stage_versions("render").items()})
+    header["mitsuba_version"] = mi.__version__  # the module that ran (the distribution's says the same)
+    return header
 
 
 # Samples per mi.render call: larger wavefronts overflow Mitsuba's 32-bit sample indices (crash)

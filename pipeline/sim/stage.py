@@ -2,8 +2,9 @@
 bench, the convergence study and the tests all use) and the step files it writes
 (`python -m pipeline simulate SCENE`: OUT/sim/step_NNNN.{ply,cracks.json}, then OUT/sim/.done).
 
-Files follow DESIGN.md's contracts; each records the simulation's stage digest (the scene's sheet,
-material, loads and simulation sections), which the texture stage checks.
+Files follow DESIGN.md's contracts; each record holds the simulation's stage digest (the scene's
+sheet, material, loads and simulation sections), which the texture stage checks, and the versions
+of tearsheet and the libraries that computed it (pipeline.io.versions).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import numpy as np
 from pipeline.io.atomic import record_json, write_bytes, write_json
 from pipeline.io.layout import Layout, step_name
 from pipeline.io.ply import ply_bytes
+from pipeline.io.versions import stage_versions
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
 from pipeline.sim.simulate import State, StepReport, initial_state, step
@@ -87,6 +89,7 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
         "sheet": [scene.sheet.width, scene.sheet.height],
         "n_vertices": mesh.n_nodes,
         "cracks": s.cracks,
+        "versions": stage_versions(STAGE),
     }
     name = step_name(s.index)
     return {f"{name}.ply": ply_bytes(fields, mesh.tris), f"{name}.cracks.json": record_json(record)}
@@ -136,5 +139,6 @@ def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> St
     for stale in layout.step_files():
         if layout.step_of(stale) > steps:
             stale.unlink()
-    write_json(layout.sim_done, {"steps": steps, "scene_digest": scene.stage_digest(STAGE)})
+    write_json(layout.sim_done, {"steps": steps, "scene_digest": scene.stage_digest(STAGE),
+                                 "versions": stage_versions(STAGE)})
     return s.state

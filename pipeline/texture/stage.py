@@ -15,6 +15,7 @@ from pipeline.io.atomic import write_json
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import MANIFEST_FILE, Layout
 from pipeline.io.ply import write_ply
+from pipeline.io.versions import stage_versions
 from pipeline.scene import Scene
 from pipeline.texture.inputs import read_step
 from pipeline.texture.ribbons import TextureSet, bake
@@ -31,6 +32,8 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
     """Write the files of `texset` into the (empty) `folder`, the manifest last; returns it."""
     tex = scene.texture
     size = np.array([scene.sheet.width, scene.sheet.height])
+    versions = stage_versions(STAGE)
+    versions_line = " ".join(f"{k}={v}" for k, v in versions.items())
     entries = []
     for cb in texset.cracks:
         for r in cb.sides:
@@ -40,7 +43,7 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
             write_exr(folder / f"{r.name}.exr", {"Y": r.alpha},
                       {"tearsheet_crack": str(r.crack), "tearsheet_side": str(r.side),
                        "tearsheet_texel_size": repr(float(tex.texel_size)),
-                       "tearsheet_scene_digest": scene.stage_digest(STAGE)})
+                       "tearsheet_scene_digest": scene.stage_digest(STAGE), "tearsheet_versions": versions_line})
             entries.append({"crack": r.crack, "side": r.side, "mesh": f"{r.name}.ply", "alpha": f"{r.name}.exr",
                             "texels": [int(r.alpha.shape[1]), int(r.alpha.shape[0])],
                             "s_range": [float(r.s_range[0]), float(r.s_range[1])]})
@@ -50,7 +53,7 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
                                     "u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])}, sh.faces)
     manifest = {"step": texset.step, "scene_digest": scene.stage_digest(STAGE), "texel_size": float(tex.texel_size),
                 "fringe_width": float(tex.fringe_width), "sheet": SHEET_FILE,
-                "ribbons": sorted(entries, key=lambda e: (e["crack"], e["side"]))}
+                "ribbons": sorted(entries, key=lambda e: (e["crack"], e["side"])), "versions": versions}
     write_json(folder / MANIFEST_FILE, manifest)
     return manifest
 
