@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from pipeline.errors import StageError
 from pipeline.io.layout import default_out
 from pipeline.scene import STAGE_SECTIONS, SceneError, key_table_markdown, load_scene
 
@@ -78,7 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
 def run_command(parser: argparse.ArgumentParser, argv: list[str] | None,
                 user_errors: tuple[type[BaseException], ...] = (SceneError,)) -> int:
     """Parse `argv` and run the chosen command's `func`: `user_errors` (bad input) become one line
-    on stderr and exit 2, OSError one line and exit 1, Ctrl-C exit 130 — never a traceback.
+    on stderr and exit 2, StageError (a stage that could not produce a valid output) and OSError
+    one line and exit 1, Ctrl-C exit 130 — never a traceback.
     Shared by the pipeline, render and farm command lines."""
     args = parser.parse_args(argv)
     try:
@@ -86,6 +88,9 @@ def run_command(parser: argparse.ArgumentParser, argv: list[str] | None,
     except user_errors as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except StageError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except OSError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
