@@ -10,13 +10,13 @@ from __future__ import annotations
 import json
 import os
 import shlex
-import shutil
 import subprocess
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from pipeline.io.atomic import remove_stale_temps as remove_stale_temps_in
 from pipeline.io.exr import ExrError, read_exr
 from pipeline.io.layout import Layout
 
@@ -106,20 +106,16 @@ def job_argv(task: Task, threads: int) -> list[str]:
 
 def remove_stale_temps(task: Task) -> list[Path]:
     """Delete what a killed earlier attempt of `task` left beside its output: the stages write a
-    temporary `.NAME.*.tmp` (a frame file; a whole texture folder) and rename it into place, and a
-    SIGKILL skips their clean-up. Returns what was deleted."""
+    temporary `.NAME.*.tmp` (a step file, a whole texture folder, a frame) and rename it into place
+    (a texture folder swap also parks the old folder in `.NAME.old.*`), and a SIGKILL skips their
+    clean-up. A task owns its output, so besides the temporaries whose writer is gone
+    (pipeline.io.atomic.remove_stale_temps, which every stage also runs itself) this removes those
+    of other machines and unnamed ones; a writer still running on this machine is left alone.
+    Returns what was deleted."""
     if task.stage == "simulate":
-        return []  # the simulation rewrites its own files; a leftover tmp there is never read
+        return remove_stale_temps_in(Layout(task.out).sim_dir, None, untagged=True)
     unit = output_path(task) if task.stage == "render" else output_path(task).parent
-    if not unit.parent.is_dir():
-        return []
-    stale = sorted(unit.parent.glob(f".{unit.name}.*.tmp"))
-    for p in stale:
-        if p.is_dir():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
-    return stale
+    return remove_stale_temps_in(unit.parent, unit.name, untagged=True)
 
 
 def _attempt(argv: list[str], env: dict[str, str], log_file: Any, echo: Callable[[str], None]) -> int:

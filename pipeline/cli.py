@@ -31,7 +31,11 @@ def _texture(args: argparse.Namespace) -> int:
 
 
 def _steps(args: argparse.Namespace) -> int:
-    print(load_scene(args.scene).simulation.steps)
+    from pipeline.sim.simulate import initial_state
+
+    scene = load_scene(args.scene)
+    initial_state(scene)  # validates the scene as `simulate` does (load snapping: SceneError)
+    print(scene.simulation.steps)
     return 0
 
 
@@ -76,12 +80,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def encode_safely() -> None:
+    """Make stdout and stderr replace what their encoding cannot show (the logs' "ζ", "≤" under
+    PYTHONIOENCODING=ascii or an ASCII terminal) by backslash escapes instead of raising."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="backslashreplace")
+            except (ValueError, OSError):  # a closed or detached stream: nothing to protect
+                pass
+
+
 def run_command(parser: argparse.ArgumentParser, argv: list[str] | None,
                 user_errors: tuple[type[BaseException], ...] = (SceneError,)) -> int:
     """Parse `argv` and run the chosen command's `func`: `user_errors` (bad input) become one line
     on stderr and exit 2, StageError (a stage that could not produce a valid output) and OSError
-    one line and exit 1, Ctrl-C exit 130 — never a traceback.
+    one line and exit 1, Ctrl-C exit 130 — never a traceback; output that the terminal's encoding
+    cannot show is escaped, never an error (`encode_safely`).
     Shared by the pipeline, render and farm command lines."""
+    encode_safely()
     args = parser.parse_args(argv)
     try:
         return args.func(args)

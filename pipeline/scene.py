@@ -3,7 +3,9 @@
 Every key is declared once below (`SECTIONS`) with its type, default, unit and allowed range; the
 README's key table is generated from the same declarations (`python -m pipeline keys`). Unknown
 keys, wrong types and out-of-range values raise `SceneError` naming the file, the key path and what
-was expected. The result is a tree of frozen dataclasses shared by every stage.
+was expected; so do a camera that cannot render and a scene one of whose stages would need more
+memory than the budget (`pipeline.budget`, TEARSHEET_MEMORY_BUDGET). The result is a tree of frozen
+dataclasses shared by every stage.
 """
 from __future__ import annotations
 
@@ -67,7 +69,7 @@ SHEET_KEYS = (
     Key("width", "float", 0.297, "m", "sheet size along x (A4 landscape)", _positive, "> 0"),
     Key("height", "float", 0.210, "m", "sheet size along y", _positive, "> 0"),
     Key("resolution", "int", 24, "cells", "mesh cells along the longer side",
-        lambda v: 2 <= v <= 4000, "2 ≤ resolution ≤ 4000"),
+        lambda v: 2 <= v <= 1000, "2 ≤ resolution ≤ 1000"),
     Key("mesh", "str", "grid", "", "\"grid\": square cells with alternating diagonals; "
         "\"jittered\": Delaunay triangulation of jittered grid points (cracks do not follow grid lines)",
         choices=("grid", "jittered")),
@@ -505,9 +507,50 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
             raise SceneError(f"{path}: [render].transmittance = {_fmt(list(r.transmittance))}, expected "
                              f"reflectance + transmittance ≤ 1 per channel (channel {c} sums to "
                              f"{r.reflectance[c] + r.transmittance[c]:g})")
+    _check_camera(path, parts["sheet"], r)
     digests = tuple((stage, content_digest(doc, sections)) for stage, sections in STAGE_SECTIONS.items())
-    return Scene(path=path, name=name, digest=dict(digests)["render"], loads=loads, digests=digests,
-                 source=json.dumps(doc, sort_keys=True, default=str), **parts)
+    scene = Scene(path=path, name=name, digest=dict(digests)["render"], loads=loads, digests=digests,
+                  source=json.dumps(doc, sort_keys=True, default=str), **parts)
+    _check_memory(scene)
+    return scene
+
+
+# A camera point farther than this many sheet diagonals from the sheet's centre is refused: the
+# renderer works in float32, so beyond it the sheet no longer has a position of its own (and far
+# enough the clip planes overflow).
+CAMERA_MAX_DIAGONALS = 1.0e4
+# The camera must stand at least this far (m) from its target: Mitsuba's near clip plane is 1e-3 of
+# that distance and must be positive.
+CAMERA_MIN_DISTANCE = 1.0e-6
+
+
+def _check_camera(path: str, sheet: Any, r: Any) -> None:
+    """Refuse a camera that cannot render: position at its target, or absurdly far from the sheet."""
+    centre = (sheet.width / 2, sheet.height / 2, 0.0)
+    far = CAMERA_MAX_DIAGONALS * math.hypot(sheet.width, sheet.height)
+    for key in ("camera_position", "camera_target"):
+        p = getattr(r, key)
+        if p is not None and math.dist(p, centre) > far:
+            raise SceneError(f"{path}: [render].{key} = {_fmt(list(p))}, expected a point within "
+                             f"{far:.4g} m ({CAMERA_MAX_DIAGONALS:g} sheet diagonals) of the sheet's centre")
+    if r.camera_position is not None:
+        target = r.camera_target if r.camera_target is not None else centre
+        if math.dist(r.camera_position, target) < CAMERA_MIN_DISTANCE:
+            what = "[render].camera_target" if r.camera_target is not None else "the sheet's centre (the default target)"
+            raise SceneError(f"{path}: [render].camera_position = {_fmt(list(r.camera_position))}, expected a "
+                             f"point at least {CAMERA_MIN_DISTANCE:g} m from {what}")
+
+
+def _check_memory(scene: "Scene") -> None:
+    """Refuse a scene one of whose stages would need more memory than the budget (pipeline.budget)."""
+    from pipeline import budget
+
+    try:
+        message = budget.over_budget(scene)
+    except ValueError as exc:
+        raise SceneError(f"{scene.path}: {exc}") from None
+    if message is not None:
+        raise SceneError(f"{scene.path}: {message}")
 
 
 def content_digest(doc: dict, sections: tuple[str, ...]) -> str:

@@ -10,11 +10,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from pipeline.errors import StageError
+from pipeline.io.atomic import remove_stale_temps
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import Layout
 from pipeline.io.versions import stage_versions
 
 from .assemble import camera, scene_dict
+from .errors import RenderError
 from .inputs import read_step
 from .variant import choose_variant
 
@@ -89,29 +92,51 @@ def render_image(mi_scene: Any, seed: int, spp: int, log: Callable[[str], None] 
     return (total / n).astype(np.float32)
 
 
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
                  log: Callable[[str], None] = print, dest: str | Path | None = None,
                  variant: str | None = None) -> FrameStats:
     """Render step `step` of `scene` from build folder `out` to `dest` (default
     OUT/frames/frame_NNNN.exr); `variant` overrides the run-time choice. Raises RenderError for
-    missing or bad inputs."""
+    missing or bad inputs, StageError (one line, nothing written) when Mitsuba fails or the frame
+    holds a non-finite value. A temporary frame that a killed render left is removed first,
+    unless its writer still runs."""
     import mitsuba as mi
 
     if not 0 <= step <= scene.simulation.steps:
         raise scene.error("[simulation].steps", f"step {step} is not one of the scene's steps 0..{scene.simulation.steps}")
     t0 = time.perf_counter()
+    dest = Path(dest) if dest is not None else Layout(out).frame(step)
+    removed = remove_stale_temps(dest.parent, dest.name)
+    if removed:
+        log(f"frame {step}: removed {len(removed)} stale temporary file(s) of a killed render")
     variant = choose_variant(variant, env={}, log=log) if variant else choose_variant(scene.render.variant, log=log)
     t1 = time.perf_counter()
     inputs = read_step(out, step, scene.stage_digest("texture"))
     t2 = time.perf_counter()
-    mi_scene = mi.load_dict(scene_dict(scene, inputs, preview))
+    try:
+        mi_scene = mi.load_dict(scene_dict(scene, inputs, preview))
+    except RenderError:
+        raise
+    except RuntimeError as exc:  # Mitsuba's plugin errors (clip planes, bad values) are plain RuntimeErrors
+        raise StageError(f"frame {step}: Mitsuba cannot build the scene: {_first_line(exc)}") from None
     cam = camera(scene, preview)
     t3 = time.perf_counter()
     log(f"frame {step}: rendering {cam.width}x{cam.height} px at {cam.spp} spp on {variant} "
         f"({len(inputs.ribbons)} ribbon(s))")
-    rgba = render_image(mi_scene, scene.simulation.seed, cam.spp, log)
+    try:
+        rgba = render_image(mi_scene, scene.simulation.seed, cam.spp, log)
+    except RuntimeError as exc:
+        raise StageError(f"frame {step}: Mitsuba failed to render: {_first_line(exc)}") from None
     t4 = time.perf_counter()
-    dest = Path(dest) if dest is not None else Layout(out).frame(step)
+    finite = np.isfinite(rgba)
+    if not finite.all():
+        raise StageError(f"frame {step}: {int(finite.size - np.count_nonzero(finite))} non-finite pixel value(s) "
+                         f"in the render; nothing written to {dest}")
     write_exr(dest, {c: rgba[:, :, i] for i, c in enumerate("RGBA")},
               frame_header(scene, variant, cam.spp, step, preview))
     t5 = time.perf_counter()

@@ -37,6 +37,9 @@ DEFAULT_ALPHA = 1e-3
 DEFAULT_BLOCK = 4
 DEFAULT_TOLERANCE = 1e-3
 CHANNELS = ("R", "G", "B", "A")
+# An image narrower than this many blocks has no local test apart from the whole-image one (and,
+# with few pixels, too few degrees of freedom to find anything): `compare` says so and fails.
+MIN_BLOCKS = 2
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,12 @@ def compare(a: np.ndarray, b: np.ndarray, alpha: float = DEFAULT_ALPHA, block: i
                           f"image sizes differ: {a.shape} vs {b.shape}")
     if not (np.isfinite(a).all() and np.isfinite(b).all()):
         return DiffResult(False, alpha, 0, 0, 0.0, float("inf"), "", float("inf"), "non-finite pixel values")
+    if a.ndim != 3 or min(a.shape[:2]) < MIN_BLOCKS * block:
+        size = "x".join(str(n) for n in a.shape[1::-1]) if a.ndim >= 2 else str(a.shape)
+        return DiffResult(False, alpha, 0, 0, 1.0, 0.0, "", float("nan"),
+                          f"images of {size} px are too small for a meaningful test (need at least "
+                          f"{MIN_BLOCKS * block}x{MIN_BLOCKS * block} px: {MIN_BLOCKS} blocks of {block} px "
+                          "each way); nothing was compared")
     h, w, c = a.shape
     d, level = a - b, (np.abs(a) + np.abs(b)) / 2
     ps, ts, layout = [], [], []

@@ -86,13 +86,35 @@ def read_alpha(path: Path, texels: tuple[int, int]) -> np.ndarray:
     return np.clip(alpha, 0.0, 1.0)
 
 
+def file_in_folder(manifest_path: Path, key: str, name: object) -> Path:
+    """The file `name` (a manifest field, `key` for messages) inside the texture folder holding
+    `manifest_path`: a plain relative file name that stays in that folder (no absolute path, no
+    "..", no link out of it), else RenderError."""
+    folder = manifest_path.parent
+    if not isinstance(name, str) or not name or "\0" in name:
+        raise RenderError(f"{manifest_path}: {key} = {name!r}, expected the name of a file in {folder}")
+    candidate = folder / name
+    inside = Path(name).parts and not Path(name).is_absolute() and ".." not in Path(name).parts
+    if inside:
+        try:
+            inside = candidate.resolve().is_relative_to(folder.resolve())
+        except (OSError, RuntimeError):
+            inside = False
+    if not inside:
+        raise RenderError(f"{manifest_path}: {key} = {name!r} leaves the texture folder {folder}; "
+                          "a texture set names only its own files")
+    return candidate
+
+
 def _manifest_entry(path: Path, entry: object, i: int) -> tuple[int, int, str, str, tuple[int, int]]:
     try:
         crack, side = int(entry["crack"]), int(entry["side"])
-        mesh, alpha = str(entry["mesh"]), str(entry["alpha"])
+        mesh, alpha = entry["mesh"], entry["alpha"]
         nu, nv = (int(x) for x in entry["texels"])
-    except (TypeError, KeyError, ValueError) as exc:
+    except (TypeError, KeyError, ValueError, OverflowError) as exc:
         raise RenderError(f"{path}: ribbons[{i}]: malformed entry ({type(exc).__name__}: {exc})") from None
+    if not (isinstance(mesh, str) and isinstance(alpha, str)):
+        raise RenderError(f"{path}: ribbons[{i}]: mesh = {mesh!r}, alpha = {alpha!r}, expected file names")
     if nu < 1 or nv < 1:
         raise RenderError(f"{path}: ribbons[{i}].texels = [{nu}, {nv}], expected positive sizes")
     return crack, side, mesh, alpha, (nu, nv)
@@ -102,7 +124,7 @@ def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> St
     """Read step `step` from build folder `out`. With `scene_digest` (the scene's texture-stage
     digest), a texture set baked from another version of those sections is an error (stale inputs)."""
     layout = Layout(out)
-    folder, manifest_path = layout.tex_step(step), layout.manifest(step)
+    manifest_path = layout.manifest(step)
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -122,7 +144,7 @@ def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> St
     if not isinstance(sheet_name, str) or not sheet_name:
         raise RenderError(f"{manifest_path}: sheet = {sheet_name!r}, expected the file name of the sheet mesh "
                           "(a texture set of an older version: re-run the texture stage)")
-    sheet_path = folder / sheet_name
+    sheet_path = file_in_folder(manifest_path, "sheet", sheet_name)
     sheet = read_mesh(sheet_path, "sheet")
     files.append(str(sheet_path))
     ribbons = []
@@ -131,8 +153,10 @@ def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> St
         raise RenderError(f"{manifest_path}: ribbons must be a list")
     for i, entry in enumerate(entries):
         crack, side, mesh_name, alpha_name, texels = _manifest_entry(manifest_path, entry, i)
-        mesh = read_mesh(folder / mesh_name, f"crack_{crack:04d}_side{side}")
-        alpha = read_alpha(folder / alpha_name, texels)
-        files += [str(folder / mesh_name), str(folder / alpha_name)]
+        mesh_path = file_in_folder(manifest_path, f"ribbons[{i}].mesh", mesh_name)
+        alpha_path = file_in_folder(manifest_path, f"ribbons[{i}].alpha", alpha_name)
+        mesh = read_mesh(mesh_path, f"crack_{crack:04d}_side{side}")
+        alpha = read_alpha(alpha_path, texels)
+        files += [str(mesh_path), str(alpha_path)]
         ribbons.append(Ribbon(crack, side, mesh, alpha))
     return StepInputs(step, sheet, tuple(ribbons), tuple(files))

@@ -33,7 +33,7 @@ def test_a_mapping_parses_to_the_same_scene_as_its_file():
 
 @pytest.mark.parametrize("section, key, value, message", [
     ("material", "poisson_ratio", 0.7, "[material].poisson_ratio = 0.7, expected 0 ≤ ν < 0.5"),
-    ("sheet", "resolution", 1, "[sheet].resolution = 1, expected 2 ≤ resolution ≤ 4000"),
+    ("sheet", "resolution", 1, "[sheet].resolution = 1, expected 2 ≤ resolution ≤ 1000"),
     ("sheet", "colour", "red", "[sheet].colour: unknown key"),
     ("simulation", "steps", "ten", "[simulation].steps = \"ten\", expected an integer"),
 ])

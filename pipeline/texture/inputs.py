@@ -56,6 +56,10 @@ def read_step_mesh(path: Path) -> StepMesh:
         raise SceneError(f"{path}: a face refers to a vertex outside 0..{n - 1}")
     pos = np.stack([fields[k].astype(np.float64) for k in ("x", "y", "z")], axis=1)
     uv = np.stack([fields["u"], fields["v"]], axis=1).astype(np.float64)
+    for what, a in (("positions x y z", pos), ("rest coordinates u v", uv)):
+        if not np.isfinite(a).all():
+            bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
+            raise SceneError(f"{path}: non-finite vertex {what} (first at vertex {bad}); the step is unusable")
     return StepMesh(rest=uv, pos=pos, tris=faces.astype(np.int64))
 
 

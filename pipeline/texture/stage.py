@@ -11,7 +11,8 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.io.atomic import write_json
+from pipeline.errors import StageError
+from pipeline.io.atomic import old_prefix, remove_stale_temps, temp_prefix, write_json
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import MANIFEST_FILE, Layout
 from pipeline.io.ply import write_ply
@@ -58,10 +59,31 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
     return manifest
 
 
+def _bad_count(a: np.ndarray) -> int:
+    """How many values of `a` are not finite as written (float32: a float64 beyond 3.4e38 is inf)."""
+    with np.errstate(over="ignore"):
+        return int(np.size(a) - np.count_nonzero(np.isfinite(np.asarray(a, dtype=np.float32))))
+
+
+def non_finite(texset: TextureSet) -> str | None:
+    """None when every array of `texset` is finite as it will be written, else what is not (for the
+    error line). Vectorized per array: cheap beside the bake."""
+    for cb in texset.cracks:
+        for r in cb.sides:
+            for what, a in (("alpha map", r.alpha), ("ribbon positions", r.pos), ("ribbon uv", r.uv)):
+                if bad := _bad_count(a):
+                    return f"crack {r.crack} side {r.side}: {bad} non-finite {what} value(s)"
+    sh = texset.sheet
+    for what, a in (("sheet positions", sh.pos), ("sheet rest positions", sh.rest)):
+        if bad := _bad_count(a):
+            return f"{bad} non-finite {what} value(s)"
+    return None
+
+
 def _replace_folder(tmp: Path, final: Path) -> None:
     """Move the finished folder `tmp` to `final`, replacing an older one."""
     if final.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old.", dir=final.parent))
+        old = Path(tempfile.mkdtemp(prefix=old_prefix(final.name), dir=final.parent))
         os.replace(final, old / final.name)
         os.replace(tmp, final)
         shutil.rmtree(old)
@@ -73,16 +95,24 @@ def bake_step(scene: Scene, out_dir: str | Path, step: int, log: Callable[[str],
     """Bake step `step` of `scene`: read OUT/sim/step_NNNN.*, write OUT/tex/step_NNNN/.
 
     The folder is assembled under a temporary name beside it and renamed into place at the end, so a
-    failed bake leaves neither a manifest nor stray files. Bad input raises SceneError (one line)."""
+    failed bake leaves neither a manifest nor stray files; what a killed bake of this step left (its
+    temporary folder, a half-finished folder swap) is removed first, unless its writer still runs.
+    Bad input raises SceneError, a texture set with a non-finite value StageError (one line)."""
     t0 = time.perf_counter()
     mesh, cracks = read_step(scene, out_dir, step)
     texset = bake(scene, mesh, cracks, step)
     layout = Layout(out_dir)
+    final = layout.tex_step(step)
+    bad = non_finite(texset)
+    if bad is not None:
+        raise StageError(f"texture step {step}: {bad}; nothing written to {final}")
     tex_dir = layout.tex_dir
     made_tex_dir = not tex_dir.exists()
     tex_dir.mkdir(parents=True, exist_ok=True)
-    final = layout.tex_step(step)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=tex_dir))
+    removed = remove_stale_temps(tex_dir, final.name)
+    if removed:
+        log(f"texture {final}: removed {len(removed)} stale temporary file(s) of a killed bake")
+    tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(final.name), suffix=".tmp", dir=tex_dir))
     try:
         umask = os.umask(0)
         os.umask(umask)

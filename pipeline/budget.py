@@ -1,0 +1,138 @@
+"""Memory budget: an upper estimate of the memory each stage needs, computed from the scene alone,
+so that a scene whose stage would grow to many GB is refused at parse time in one line (naming the
+keys to change) instead of dying with MemoryError minutes later.
+
+The budget is TEARSHEET_MEMORY_BUDGET (MiB) from the environment, default DEFAULT_BUDGET_MIB
+(8 GiB). The estimates (bytes; measured on this project's build machine, peak RSS or tracemalloc,
+see the constants) are deliberately generous: they guard against absurd settings, they do not
+predict a run's footprint to the megabyte.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+BUDGET_ENV_VAR = "TEARSHEET_MEMORY_BUDGET"
+DEFAULT_BUDGET_MIB = 8192
+MIB = 2 ** 20
+
+# Simulation: peak RSS of the step loop (CHOLMOD factor included) per node of the sheet, measured
+# over 2 steps of the default set-up: 5.9 kB/node at 14k nodes, 5.6 kB at 101k, 5.8 kB at 399k
+# (the nested-dissection factor's fill grows slowly with n); 7 kB bounds it up to 10M nodes.
+SIM_BYTES_PER_NODE = 7000
+# Interpreter, numpy, scipy, CHOLMOD and shapely loaded: about 80 MiB (150 MiB with Mitsuba).
+STAGE_BASE_BYTES = 160 * MIB
+# Texture: tracemalloc peak of a texture set per texel of its crack grids (both sides together):
+# 20.5 B at 0.74 Mtexel, 18.2 B at 18.5 Mtexel; 32 B leaves room for the EXR encoder's buffers.
+TEXTURE_BYTES_PER_TEXEL = 32
+# The texture stage also holds the step mesh and the trimmed sheet (shapely): per node of the sheet.
+TEXTURE_BYTES_PER_NODE = 2000
+# Cracks of one step together are assumed at most as long as the sheet's perimeter plus two of its
+# diagonals (a tear across, one along each edge and a branch); longer tears are not refused.
+CRACK_LENGTH_PERIMETERS = 1.0
+CRACK_LENGTH_DIAGONALS = 2.0
+# Render: Mitsuba's llvm wavefront is one lane per pixel (the spp loop runs inside the kernel):
+# peak RSS grew 87 B per pixel from 64x48 to 1280x960 at 16 spp and did not grow from 16 to 64 spp;
+# 128 B per pixel, plus 32 B for the float64 accumulator of a frame rendered in passes.
+RENDER_BYTES_PER_PIXEL = 160
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A stage's estimated peak memory (bytes) and the scene keys that drive it."""
+
+    stage: str
+    bytes: int
+    keys: tuple[str, ...]  # the keys that drive it, e.g. ("texture.texel_size", "texture.fringe_width")
+    what: str  # e.g. "12.3 Gtexel"
+
+
+def budget_bytes(env: Mapping[str, str] | None = None) -> int:
+    """The memory budget in bytes: TEARSHEET_MEMORY_BUDGET (MiB, > 0) or the default 8 GiB.
+    Raises ValueError (one line) on a value that is not a positive number."""
+    env = os.environ if env is None else env
+    raw = env.get(BUDGET_ENV_VAR, "").strip()
+    if not raw:
+        return DEFAULT_BUDGET_MIB * MIB
+    try:
+        mib = float(raw)
+    except ValueError:
+        mib = float("nan")
+    if not (math.isfinite(mib) and mib > 0):
+        raise ValueError(f"environment variable {BUDGET_ENV_VAR}={raw!r}, expected a memory budget in MiB (> 0)")
+    return int(mib * MIB)
+
+
+def sheet_nodes(sheet: Any) -> int:
+    """Nodes of the initial mesh: (nx + 1)(ny + 1), `resolution` cells along the longer side and
+    cells as square as possible (as pipeline.sim.mesh.grid_shape; a jittered mesh has the same)."""
+    long_, short = max(sheet.width, sheet.height), min(sheet.width, sheet.height)
+    n_long = sheet.resolution
+    n_short = max(1, round(sheet.resolution * short / long_))
+    return (n_long + 1) * (n_short + 1)
+
+
+def simulation_estimate(scene: Any) -> Estimate:
+    nodes = sheet_nodes(scene.sheet)
+    return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",),
+                    f"{nodes:,} nodes".replace(",", " "))
+
+
+def crack_length_bound(sheet: Any) -> float:
+    """Upper bound (m) of the total length of one step's cracks: perimeter + 2 diagonals."""
+    return (CRACK_LENGTH_PERIMETERS * 2 * (sheet.width + sheet.height)
+            + CRACK_LENGTH_DIAGONALS * math.hypot(sheet.width, sheet.height))
+
+
+def texture_texels(scene: Any) -> float:
+    """Upper bound of a step's crack-grid texels: (crack length / texel) × (fringe / texel), as a
+    float (absurd settings give numbers far beyond int64)."""
+    tex = scene.texture
+    along = crack_length_bound(scene.sheet) / tex.texel_size
+    across = max(round(tex.fringe_width / tex.texel_size), 1)
+    return along * across
+
+
+def texture_estimate(scene: Any) -> Estimate:
+    texels = texture_texels(scene)
+    nbytes = STAGE_BASE_BYTES + TEXTURE_BYTES_PER_NODE * sheet_nodes(scene.sheet) + TEXTURE_BYTES_PER_TEXEL * texels
+    return Estimate("texture", int(min(nbytes, 2 ** 62)), ("texture.texel_size", "texture.fringe_width"),
+                    f"{texels / 1e6:.3g} Mtexel")
+
+
+def render_estimate(scene: Any) -> Estimate:
+    pixels = scene.render.width * scene.render.height
+    return Estimate("render", STAGE_BASE_BYTES + RENDER_BYTES_PER_PIXEL * pixels,
+                    ("render.width", "render.height"), f"{scene.render.width}x{scene.render.height} px")
+
+
+def estimates(scene: Any) -> tuple[Estimate, ...]:
+    return simulation_estimate(scene), texture_estimate(scene), render_estimate(scene)
+
+
+def _size(nbytes: float) -> str:
+    if nbytes >= 2 ** 40 * 1024:
+        return f"{nbytes / 2 ** 50:.3g} PiB"
+    if nbytes >= 2 ** 30:
+        return f"{nbytes / 2 ** 30:.3g} GiB"
+    return f"{nbytes / MIB:.0f} MiB"
+
+
+def _value(scene: Any, key: str) -> str:
+    section, name = key.split(".")
+    return repr(getattr(getattr(scene, section), name))
+
+
+def over_budget(scene: Any, env: Mapping[str, str] | None = None) -> str | None:
+    """None when every stage's estimate fits the budget, else one line naming the stage, the keys,
+    the estimate and how to raise the budget (the first stage that does not fit)."""
+    budget = budget_bytes(env)
+    for e in estimates(scene):
+        if e.bytes > budget:
+            keys = ", ".join(f"[{k.split('.')[0]}].{k.split('.')[1]} = {_value(scene, k)}" for k in e.keys)
+            return (f"{keys}: the {e.stage} stage would need about {_size(e.bytes)} ({e.what}), over the "
+                    f"memory budget of {_size(budget)} (raise it with the environment variable "
+                    f"{BUDGET_ENV_VAR}, in MiB)")
+    return None

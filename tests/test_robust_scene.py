@@ -1,0 +1,128 @@
+"""Robustness at parse time (issue 12): scenes whose stages would need absurd memory, and cameras
+that cannot render, are refused in one line naming the keys, by the parser (so the Python API and
+every command line alike) and within a second; `pipeline steps` validates as `simulate` does; logs
+never fail on the terminal's encoding."""
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from pipeline import budget
+from pipeline.scene import SceneError
+from tests.conftest import MINIMAL_SCENE, ROOT, TEST_SCENES, cli_env, run_cli, scene_with
+
+
+@pytest.fixture(autouse=True)
+def default_budget(monkeypatch):
+    monkeypatch.delenv(budget.BUDGET_ENV_VAR, raising=False)
+
+
+@pytest.mark.parametrize("changes, keys", [
+    ({"texture": {"texel_size": 1e-9}}, "[texture].texel_size = 1e-09"),
+    ({"texture": {"fringe_width": 10.0}}, "[texture].fringe_width = 10.0"),
+    ({"render": {"width": 16384, "height": 16384}}, "[render].width = 16384, [render].height = 16384"),
+])
+def test_a_stage_over_the_memory_budget_is_refused_at_parse_time_within_a_second(changes, keys):
+    t0 = time.perf_counter()
+    with pytest.raises(SceneError) as err:
+        scene_with("default", changes)
+    assert time.perf_counter() - t0 < 1.0
+    message = str(err.value)
+    assert "\n" not in message and keys in message
+    assert "memory budget of 8 GiB" in message and budget.BUDGET_ENV_VAR in message
+
+
+def test_the_documented_maximum_resolution_fits_the_default_budget():
+    # resolution = 4000 (the old maximum: 11M nodes, ≈ 48 GiB) is out of range; the new maximum
+    # fits the budget on the squarest sheet, where it has the most nodes.
+    with pytest.raises(SceneError, match=r"\[sheet\]\.resolution = 4000, expected 2 ≤ resolution ≤ 1000"):
+        scene_with("default", sheet={"resolution": 4000})
+    square = scene_with("default", sheet={"resolution": 1000, "width": 0.21, "height": 0.21})
+    assert budget.simulation_estimate(square).bytes <= budget.budget_bytes()
+    assert budget.sheet_nodes(square.sheet) == 1001 ** 2
+
+
+def test_node_count_estimate_matches_the_mesh():
+    from pipeline.sim.mesh import grid_mesh
+
+    for w, h, res in ((0.297, 0.21, 24), (0.1, 0.3, 17), (0.2, 0.2, 9), (1.0, 0.001, 40)):
+        scene = scene_with("minimal", sheet={"width": w, "height": h, "resolution": res},
+                           loads={"fixed": [{"at": [0.0, 0.0]}, {"at": [w, 0.0]}], "force": []})
+        assert budget.sheet_nodes(scene.sheet) == grid_mesh(w, h, res).n_nodes
+
+
+def test_the_budget_is_raised_and_lowered_by_the_environment_variable(monkeypatch):
+    big = {"texture": {"texel_size": 3.0e-6}}  # ≈ 11.5 GiB of texels
+    with pytest.raises(SceneError, match="texel_size"):
+        scene_with("default", big)
+    monkeypatch.setenv(budget.BUDGET_ENV_VAR, "16384")
+    scene_with("default", big)
+    monkeypatch.setenv(budget.BUDGET_ENV_VAR, "100")
+    with pytest.raises(SceneError, match=r"\[sheet\]\.resolution = 24: the simulate stage .* budget of 100 MiB"):
+        scene_with("default")
+    monkeypatch.setenv(budget.BUDGET_ENV_VAR, "lots")
+    with pytest.raises(SceneError, match=r"TEARSHEET_MEMORY_BUDGET='lots', expected a memory budget in MiB"):
+        scene_with("default")
+
+
+def test_every_shipped_scene_fits_the_default_budget():
+    from pipeline.scene import load_scene
+
+    paths = sorted((ROOT / "scenes").glob("*.toml")) + sorted(TEST_SCENES.glob("*.toml"))
+    assert paths
+    for path in paths:
+        load_scene(path)
+
+
+def test_memory_refusal_reaches_the_command_line_as_one_line(scene_file):
+    path = scene_file(MINIMAL_SCENE + "\n[texture]\ntexel_size = 1e-9\n")  # deliberately bad text
+    for argv in (("pipeline", "simulate", path, "--out", path.parent / "out"),
+                 ("pipeline", "texture", path, "--step", "0", "--out", path.parent / "out")):
+        t0 = time.perf_counter()
+        proc = run_cli(*argv)
+        assert time.perf_counter() - t0 < 10  # the interpreter's start-up, not tens of seconds of baking
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+        assert "[texture].texel_size = 1e-09" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (path.parent / "out").exists()
+
+
+@pytest.mark.parametrize("render, message", [
+    ({"camera_position": [0.1, 0.05, 0.3], "camera_target": [0.1, 0.05, 0.3]},
+     r"\[render\]\.camera_position = \[0\.1, 0\.05, 0\.3\], expected a point at least 1e-06 m from \[render\]\.camera_target"),
+    ({"camera_position": [0.1485, 0.105, 0.0]}, r"from the sheet's centre \(the default target\)"),
+    ({"camera_position": [0.1, 0.05, 1e30]}, r"\[render\]\.camera_position = .*, expected a point within"),
+    ({"camera_target": [0.0, -1e12, 0.0]}, r"\[render\]\.camera_target = .*, expected a point within"),
+])
+def test_a_camera_that_cannot_render_is_refused_at_parse_time(render, message):
+    # (old code: a position at its target reached Mitsuba as a near-clip RuntimeError traceback;
+    # a position 1e30 m away rendered only the background)
+    with pytest.raises(SceneError, match=message):
+        scene_with("ref_flat", render=render)
+
+
+def test_a_camera_far_but_sensible_is_accepted():
+    scene_with("ref_flat", render={"camera_position": [0.1, 0.05, 100.0], "fov": 1.0})
+
+
+def test_steps_validates_the_loads_as_simulate_does(scene_file):
+    base = scene_with("minimal")
+    fixed = base.document()["loads"]["fixed"]
+    bad = scene_file(base.replace({"loads": {"force": [{"at": fixed[0]["at"], "force": [1.0, 0.0]}]}}))
+    steps = run_cli("pipeline", "steps", bad)
+    simulate = run_cli("pipeline", "simulate", bad, "--out", bad.parent / "out")
+    assert simulate.returncode == 2
+    assert steps.returncode == 2 and steps.stdout == "", steps.stdout
+    assert steps.stderr == simulate.stderr and steps.stderr.count("\n") == 1
+    good = run_cli("pipeline", "steps", scene_file(base, name="good"))
+    assert good.returncode == 0 and good.stdout.strip() == str(base.simulation.steps)
+
+
+def test_logs_never_fail_on_an_ascii_terminal(scene_file, tmp_path):
+    path = scene_file()
+    env = cli_env(PYTHONIOENCODING="ascii", LANG="C", LC_ALL="C")
+    proc = run_cli("pipeline", "simulate", path, "--out", tmp_path / "out", env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert "\\u03b6" in proc.stdout  # "ζ" of the break lines, escaped instead of a UnicodeEncodeError
+    keys = run_cli("pipeline", "keys", env=env)  # the key table's "≤", "ζ", "²"
+    assert keys.returncode == 0 and "\\u2264" in keys.stdout and "Traceback" not in keys.stderr
