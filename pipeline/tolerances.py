@@ -28,6 +28,13 @@ class Tolerances:
     # Two nodes may break in one step only when farther apart (rest space) than this many local
     # element sizes: their stars then share no triangle and each is remeshed on its own.
     break_separation: float = 3.0
+    # Runaway sheets (the paper's linear update applied for good under a constant load diverges as
+    # the sheet weakens): a step stops with an error when it moves a node farther than this many
+    # sheet diagonals (the largest sane step of a shipped scene moves a swinging flap of
+    # formation.toml by 0.99), or leaves a node farther than `runaway_reach` diagonals outside the
+    # sheet's rest rectangle, or inverts a triangle (current area at or below min_area_fraction).
+    runaway_step: float = 1.5
+    runaway_reach: float = 3.0
 
 
 TOL = Tolerances()

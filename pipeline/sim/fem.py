@@ -5,6 +5,20 @@ Two models (paper §3.1): "cst", constant-strain triangles in plane stress, and 
 model where every triangle edge is a bar of stiffness k = E A / l. Both report element stress from
 the displacement gradient with the plane-stress law. Everything is vectorized over elements.
 
+Why the truss runs away more often than the CST (issue 12; the model's nature, kept as the paper
+has it): a bar carries force only along itself, and K is assembled on the current geometry. A
+triangle resists the motion of a corner towards the opposite edge only through the two bars that
+meet there, with a stiffness that falls like the cube of the triangle's height as it flattens:
+each bar's share goes with the squared sine of its angle to that edge, and A = thickness × area /
+length with the current area falls with it. At zero area the triangle adds nothing to K (a
+mechanism), where the CST's stiffness against the same motion grows like 1 / area. So under the
+paper's constant load a flattening truss triangle flattens faster at every step (current/rest area
+0.47, 0.40, 0.33, 0.21, then inverted in one random scene whose CST twin stays at 0.80), and the
+step that inverts it, or throws the node it no longer holds, is stopped (pipeline.sim.sanity) with
+a one-line error. Measured: taking A from the rest area instead (a bar's cross-section as a material
+constant) left the runaway rate as it was (35 against 33 of 300 random truss scenes), so the
+paper's definition stays; the geometric softening is the model, not a defect of this code.
+
 Beyond the paper, an orthotropic law (pipeline.sim.material.Orthotropic: the CST takes its rotated D, a
 truss bar its directional modulus E(φ)) and a per-element stiffness factor (the sheet's formation)
 may be passed; without them every operation is the isotropic one, bit for bit.

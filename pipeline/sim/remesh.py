@@ -11,6 +11,13 @@ the far end when the cut reached the boundary or another crack (a piece may sepa
 
 The work is local: it touches the stars of the cut's vertices and appends new vertices and
 triangles at the end, so existing vertex indices stay valid.
+
+No break without new separation (issue 12): when ±d both run (within TOL.fan_margin) along a
+crack that the node already sits on, the sheet is separated there and the node does not break
+(turning the cut into the fan, as at the sheet's outline, would chip a wedge off the crack's flank,
+at every step: a node next to an anchor was chipped 30 times, down to rest triangles of zero
+area). And no break may leave a rest triangle at or below TOL.min_area_fraction of the mean rest
+area: such a break is refused (`break_node` returns None).
 """
 from __future__ import annotations
 
@@ -183,6 +190,23 @@ class _Editor:
                 self.tris[t] = [copy if x == v else x for x in self.tris[t]]
         return len(fans) > 1
 
+    def smallest_new_rest_area(self) -> float:
+        """The smallest signed rest area (m²) of the triangles the break made (each holds a new
+        vertex; the others are as they were)."""
+        best = math.inf
+        for a, b, c in self.tris:  # the break's few dozen triangles
+            if a < self.n0 and b < self.n0 and c < self.n0:
+                continue
+            (ax, ay), (bx, by), (cx, cy) = (self.R(v).tolist() for v in (a, b, c))
+            best = min(best, 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax)))
+        return best
+
+    def mean_rest_area(self) -> float:
+        """The sheet's mean rest triangle area (m²): its rest rectangle over the triangle count (the
+        rest mesh tiles it; remeshing splits triangles, never removes any)."""
+        lo, hi, _ = self.sheet_bounds
+        return float((hi[0] - lo[0]) * (hi[1] - lo[1])) / max(self.mesh.n_tris, 1)
+
     def result(self) -> tuple[Mesh, np.ndarray, np.ndarray, np.ndarray]:
         k = len(self.local)
         local = np.array(self.tris, dtype=np.int64).reshape(-1, 3)
@@ -254,6 +278,11 @@ def _half_lines(ed: _Editor, v: int, d: np.ndarray) -> list[np.ndarray]:
     # ±d both (nearly) outside the fan: turn the nearer boundary ray into the fan by the margin.
     pv = ed.P(v)
     w, t = max(rays, key=lambda r: max(abs(float((ed.P(r[0]) - pv) @ c)) for c in (d,)))
+    if ed.is_crack_edge(v, w):
+        # d runs along a crack that v already sits on: the sheet is separated there, and turning
+        # the cut into the fan would only chip a wedge off the crack's flank, again at every step
+        # (a node next to an anchor chipped 30 times, down to rest triangles of zero area).
+        return []
     _, a, b = ed.rotated(t, v)
     other = b if w == a else a
     e1 = (ed.P(w) - pv) / np.linalg.norm(ed.P(w) - pv)
@@ -311,6 +340,8 @@ def break_node(mesh: Mesh, node: int, direction: np.ndarray,
     if not ed.split_vertex(node, cut):
         return None  # the cut separated nothing (it ran along existing boundary)
     split_ends = [ed.split_vertex(e, cut) for e in ends]
+    if ed.smallest_new_rest_area() <= TOL.min_area_fraction * ed.mean_rest_area():
+        return None  # a safety net: no break may leave a rest triangle below tolerance
     m, pa, pb, w = ed.result()
     cuts = tuple(Cut(start=node, end=e, end_split=s) for e, s in zip(ends, split_ends))
     return BreakResult(mesh=m, cuts=cuts, parent_a=pa, parent_b=pb, weight=w)

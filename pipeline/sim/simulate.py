@@ -16,6 +16,12 @@ fibres and formation (pipeline.sim.material, pipeline.sim.formation) in K and σ
 length-scaled toughness and several far-apart breaks per step (fracture.select_breaks); load
 curves per force and moving grips, prescribed displacements that count as anchors like fixed
 nodes and stay on both copies when a tear duplicates them (pipeline.sim.loads).
+
+A step that is not sane stops the simulation with a StageError instead of returning (issue 12;
+the checks, pipeline.sim.sanity, only read): a singular system (pipeline.sim.solver), non-finite
+displacements or separation tensors, and a runaway, i.e. a node moved more than TOL.runaway_step
+sheet diagonals or left more than TOL.runaway_reach diagonals outside the sheet, or a triangle
+inverted. A sane step is the paper's, bit for bit.
 """
 from __future__ import annotations
 
@@ -25,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from pipeline.errors import StageError
 from pipeline.sim import cracks as crk
 from pipeline.sim.fem import element_matrices, element_stress, shape_gradients
 from pipeline.sim.formation import element_factor, make_formation
@@ -34,6 +41,7 @@ from pipeline.sim.loads import curve_scales
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
 from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, nearest_node, signed_areas
 from pipeline.sim.remesh import Breaking
+from pipeline.sim.sanity import motion_problem, sheet_problem
 from pipeline.scene import Scene
 from pipeline.sim.solver import SolverCache, solve_elements
 from pipeline.tolerances import TOL
@@ -121,7 +129,11 @@ def _snap_log(key: str, mesh: Mesh, nodes: np.ndarray, dist: float, radius: floa
 
 
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> State:
-    """Mesh and snapped loads; raises SceneError for loads that cannot be applied."""
+    """Mesh and snapped loads; raises SceneError for a sheet float64 cannot mesh (sanity.sheet_problem)
+    and for loads that cannot be applied."""
+    problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
+    if problem:
+        raise scene.error("[sheet]", problem)
     mesh = initial_mesh(scene)
     fixed = np.zeros(mesh.n_nodes, dtype=bool)
     for fp in scene.loads.fixed:
@@ -230,7 +242,9 @@ def _prescribed_values(state: State, scene: Scene, k: int, held: np.ndarray) -> 
 
 
 def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
-    """One simulation step k ≥ 1 (pure: returns the new state and what happened)."""
+    """One simulation step k ≥ 1 (pure: returns the new state and what happened). Raises StageError
+    (without the step number, which the caller adds) when the solve is singular or gives non-finite
+    values, or the step runs away (pipeline.sim.sanity)."""
     mat = scene.material
     t0 = time.perf_counter()
     state = state.with_held()
@@ -255,6 +269,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
                               values)
     u = u.reshape(n, 2)
     t1 = time.perf_counter()
+    problem = motion_problem(scene, mesh.pos, u, mesh.tris)  # before anything reads the new geometry
+    if problem:
+        raise StageError(problem)
 
     ref, cur = mesh.pos, mesh.pos + u
     sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor, geometry)
@@ -266,6 +283,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
     zeta_principal = principal_max(zeta)
     zeta_max = zeta_principal[0]
+    if not np.isfinite(zeta_max).all():
+        raise StageError(f"non-finite separation tensor at {int((~np.isfinite(zeta_max)).sum())} node(s) "
+                         "(the stresses overflow float64)")
     sigma_max = nodal_average(mesh.tris, sigma_eigen[1], area, n)
     moved = mesh.with_(pos=frozen(cur))  # hands the fresh positions over without a copy
     if is_paper_fracture(scene):

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import LinearOperator, cg, splu
 
+from pipeline.errors import StageError
 from pipeline.sim.assembly import LowerPattern, lower_matrix, lower_pattern, natural_positions, node_graph, update_pattern
 from pipeline.sim.fem import free_system, prescribed_load
 
@@ -106,6 +107,17 @@ def _analysis_mode(n_free: int) -> str:
 REORDER_FRACTION = 0.02
 
 
+def _splu(A: sp.csc_matrix, **options):
+    """SuperLU of A; a singular A (a piece free to move, or stiffness lost to underflow or to flat
+    truss triangles) raises StageError instead of SuperLU's RuntimeError."""
+    try:
+        return splu(A, **options)
+    except RuntimeError as exc:
+        raise StageError(f"the stiffness matrix is singular (SuperLU: {exc}): part of the sheet has no "
+                         "stiffness left (extreme loads or material, a sheet size float64 cannot resolve, "
+                         "or flat truss triangles)") from None
+
+
 def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndarray, **fields) -> Factor:
     """Numeric Cholesky of Kc with `symbolic`; pivoted LU (SuperLU) when Kc is not positive
     definite (elements inverted after long plastic deformation). only_lower: Kc holds its lower
@@ -120,7 +132,7 @@ def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndar
             raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
         return Factor(solve=factor, free=free, kind="cholmod", symbolic=symbolic, **fields)
     except CholmodNotPositiveDefiniteError:
-        lu = splu(_full(Kc) if only_lower else Kc, permc_spec="MMD_AT_PLUS_A")
+        lu = _splu(_full(Kc) if only_lower else Kc, permc_spec="MMD_AT_PLUS_A")
         return Factor(solve=lu.solve, free=free, kind="splu")
 
 
@@ -142,7 +154,7 @@ def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | 
         else:
             symbolic = analyze(Kc, ordering_method="nesdis", mode=_analysis_mode(Kc.shape[0]))
         return _cholmod_factor(Kc, symbolic, lower, free, pattern=pattern)
-    lu = splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+    lu = _splu(sp.csc_matrix(Kff), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
               options={"SymmetricMode": True})
     return Factor(solve=lu.solve, free=free, kind="splu")
 

@@ -16,12 +16,14 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from pipeline.io.atomic import record_json, write_bytes, write_json
+from pipeline.errors import StageError
+from pipeline.io.atomic import record_json, remove_stale_temps, write_bytes, write_json
 from pipeline.io.layout import Layout, step_name
 from pipeline.io.ply import ply_bytes
 from pipeline.io.versions import stage_versions
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
+from pipeline.sim.sanity import published_problem
 from pipeline.sim.simulate import State, StepReport, initial_state, step
 
 STAGE = "simulate"
@@ -64,12 +66,23 @@ class Step:
 
 def simulate(scene: Scene, log: Callable[[str], None] = lambda s: None) -> Iterator[Step]:
     """The steps 0 … scene.simulation.steps of `scene`, one at a time (each step needs the one
-    before). Loads are snapped and validated before step 0 (SceneError); `log` gets the snap lines."""
+    before). Loads are snapped and validated before step 0 (SceneError); `log` gets the snap lines.
+    A step that cannot be computed or would publish garbage (a singular system, a non-finite value,
+    a runaway or inverted sheet: pipeline.sim.sanity) raises StageError "step k/N: ..." instead of
+    being yielded, so nothing after the last sane step is ever written."""
     state = initial_state(scene, log)
     zero = np.zeros(state.mesh.n_nodes)
     yield Step(0, state, StepReport(step=0, zeta_max=zero, sigma_max=zero), {})
-    for k in range(1, scene.simulation.steps + 1):
-        state, report = step(state, scene, k)
+    steps = scene.simulation.steps
+    for k in range(1, steps + 1):
+        try:
+            with np.errstate(all="ignore"):  # a non-finite result is reported below, as one line
+                state, report = step(state, scene, k)
+        except StageError as exc:
+            raise StageError(f"step {k}/{steps}: {exc}") from None
+        problem = published_problem(state.mesh.pos, {"ζ maxima": report.zeta_max, "σ maxima": report.sigma_max})
+        if problem:
+            raise StageError(f"step {k}/{steps}: {problem}")
         yield Step(k, state, report, report.seconds)
 
 
@@ -117,14 +130,23 @@ def _step_line(s: Step, steps: int, seconds: float) -> str:
     return f"step {s.index}/{steps}: {mesh.n_nodes} nodes, {mesh.n_tris} triangles, {what}{extra}, {seconds:.3f} s"
 
 
+def _remove_steps_after(layout: Layout, last: int) -> None:
+    for stale in layout.step_files():
+        if layout.step_of(stale) > last:
+            stale.unlink()
+
+
 def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> State:
     """Simulate all steps of `scene` into OUT/sim/ and write OUT/sim/.done last; step files of
-    higher step numbers left by an earlier, longer run are removed. Returns the last state."""
+    higher step numbers left by an earlier, longer run are removed. Returns the last state.
+    A step that is not sane (StageError from `simulate`) stops the run: the steps before it stay,
+    later step files of an earlier run are removed, and no .done is written."""
     layout = Layout(out)
     steps = scene.simulation.steps
     loop = simulate(scene, log)
     t0 = time.perf_counter()
     s = next(loop)  # validates the loads before anything is touched
+    remove_stale_temps(layout.sim_dir)  # what a killed run left (writers that are gone), not a live run's
     layout.sim_done.unlink(missing_ok=True)
     log(f"step 0/{steps}: {s.state.mesh.n_nodes} nodes, {s.state.mesh.n_tris} triangles (unloaded sheet)")
     while True:
@@ -136,9 +158,10 @@ def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> St
             s = next(loop)
         except StopIteration:
             break
-    for stale in layout.step_files():
-        if layout.step_of(stale) > steps:
-            stale.unlink()
+        except StageError:
+            _remove_steps_after(layout, s.index)  # an earlier run's later steps must not pass for this run's
+            raise
+    _remove_steps_after(layout, steps)
     write_json(layout.sim_done, {"steps": steps, "scene_digest": scene.stage_digest(STAGE),
                                  "versions": stage_versions(STAGE)})
     return s.state
