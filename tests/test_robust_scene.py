@@ -126,3 +126,12 @@ def test_logs_never_fail_on_an_ascii_terminal(scene_file, tmp_path):
     assert "\\u03b6" in proc.stdout  # "ζ" of the break lines, escaped instead of a UnicodeEncodeError
     keys = run_cli("pipeline", "keys", env=env)  # the key table's "≤", "ζ", "²"
     assert keys.returncode == 0 and "\\u2264" in keys.stdout and "Traceback" not in keys.stderr
+
+
+def test_a_utf8_byte_order_mark_is_one_clear_line(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes("\ufeff".encode("utf-8") + MINIMAL_SCENE.encode("utf-8"))
+    proc = run_cli("pipeline", "simulate", path, "--out", tmp_path / "out")
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0
+    assert "byte-order mark" in proc.stderr and str(path) in proc.stderr
+    assert not (tmp_path / "out").exists()

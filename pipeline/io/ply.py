@@ -1,5 +1,5 @@
-"""Binary little-endian PLY for triangle meshes with named per-vertex fields (no comments or time
-stamps, so equal meshes give equal bytes)."""
+"""Binary little-endian PLY for triangle meshes with named per-vertex fields (no time stamps, so
+equal meshes give equal bytes; `comments` carry what made the file, e.g. the versions)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,9 +19,10 @@ class PlyError(ValueError):
     """A PLY file this reader cannot use."""
 
 
-def ply_bytes(fields: dict[str, np.ndarray], faces: np.ndarray) -> bytes:
+def ply_bytes(fields: dict[str, np.ndarray], faces: np.ndarray, comments: tuple[str, ...] = ()) -> bytes:
     """Encode vertex `fields` (name → (n,) array of float32, float64, int32, uint32 or uint8) and (m, 3)
-    triangle `faces` as binary little-endian PLY."""
+    triangle `faces` as binary little-endian PLY, with one header `comment` line per entry of
+    `comments` (ASCII, one line each)."""
     names = list(fields)
     n = len(fields[names[0]]) if names else 0
     cols = []
@@ -42,15 +43,27 @@ def ply_bytes(fields: dict[str, np.ndarray], faces: np.ndarray) -> bytes:
     face = np.empty(len(faces), dtype=fdt)
     face["n"] = 3
     face["v"] = faces.astype("<i4")
-    header = ["ply", "format binary_little_endian 1.0", f"element vertex {n}"]
+    for c in comments:
+        if "\n" in c or "\r" in c or not c.isascii():
+            raise ValueError(f"PLY comment {c!r}: expected one line of ASCII")
+    header = ["ply", "format binary_little_endian 1.0", *(f"comment {c}" for c in comments), f"element vertex {n}"]
     header += [f"property {_PLY_TYPES[dt]} {name}" for name, dt, _ in cols]
     header += [f"element face {len(faces)}", "property list uchar int vertex_indices", "end_header"]
     return ("\n".join(header) + "\n").encode("ascii") + vert.tobytes() + face.tobytes()
 
 
-def write_ply(path: str | Path, fields: dict[str, np.ndarray], faces: np.ndarray) -> None:
+def write_ply(path: str | Path, fields: dict[str, np.ndarray], faces: np.ndarray,
+              comments: tuple[str, ...] = ()) -> None:
     """Write a triangle mesh atomically (see `ply_bytes`)."""
-    write_bytes(path, ply_bytes(fields, faces))
+    write_bytes(path, ply_bytes(fields, faces, comments))
+
+
+def read_ply_comments(path: str | Path) -> list[str]:
+    """The header `comment` lines of the PLY at `path` (without the word "comment")."""
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header\n")
+    lines = data[:max(end, 0)].decode("ascii", "replace").splitlines()
+    return [line[len("comment "):] for line in lines if line.startswith("comment ")]
 
 
 def read_ply(path: str | Path) -> tuple[dict[str, np.ndarray], np.ndarray]:

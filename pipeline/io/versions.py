@@ -1,6 +1,6 @@
 """The versions that made an output: tearsheet's own and its numeric and rendering libraries',
-recorded in every stage's records (cracks JSON, sim/.done, texture manifest and alpha maps, frame
-header) so that a farm can tell when frames of one shot came from different installs (`python -m
+recorded in every stage output (cracks JSON, sim/.done, texture manifest, a `comment` line in every
+PLY, alpha maps' and frames' EXR headers) so that a farm can tell when frames of one shot came from different installs (`python -m
 farm report`). The same inputs give the same bytes only under the same versions: the lock file
 (`requirements.lock`, `make lock`) pins them."""
 from __future__ import annotations
@@ -28,3 +28,13 @@ def version_of(distribution: str) -> str:
 def stage_versions(stage: str) -> dict[str, str]:
     """{distribution: version} of tearsheet and the libraries `stage` computes with."""
     return {name: version_of(name) for name in ("tearsheet", *STAGE_PACKAGES[stage])}
+
+
+def versions_line(stage: str) -> str:
+    """`tearsheet=0.1.0 numpy=…`: stage_versions as one line (PLY comments, EXR attributes)."""
+    return " ".join(f"{k}={v}" for k, v in stage_versions(stage).items())
+
+
+def versions_comment(stage: str) -> tuple[str]:
+    """The PLY header comment of a `stage` output: `versions tearsheet=0.1.0 numpy=…`."""
+    return (f"versions {versions_line(stage)}",)

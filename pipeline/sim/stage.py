@@ -20,7 +20,7 @@ from pipeline.errors import StageError
 from pipeline.io.atomic import record_json, remove_stale_temps, write_bytes, write_json
 from pipeline.io.layout import Layout, step_name
 from pipeline.io.ply import ply_bytes
-from pipeline.io.versions import stage_versions
+from pipeline.io.versions import stage_versions, versions_comment
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
 from pipeline.sim.sanity import published_problem
@@ -105,7 +105,7 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
         "versions": stage_versions(STAGE),
     }
     name = step_name(s.index)
-    return {f"{name}.ply": ply_bytes(fields, mesh.tris), f"{name}.cracks.json": record_json(record)}
+    return {f"{name}.ply": ply_bytes(fields, mesh.tris, versions_comment(STAGE)), f"{name}.cracks.json": record_json(record)}
 
 
 def write_step(scene: Scene, s: Step, out: str | Path) -> list[Path]:

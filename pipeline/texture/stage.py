@@ -16,7 +16,7 @@ from pipeline.io.atomic import old_prefix, remove_stale_temps, temp_prefix, writ
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import MANIFEST_FILE, Layout
 from pipeline.io.ply import write_ply
-from pipeline.io.versions import stage_versions
+from pipeline.io.versions import stage_versions, versions_comment, versions_line
 from pipeline.scene import Scene
 from pipeline.texture.inputs import read_step
 from pipeline.texture.ribbons import TextureSet, bake
@@ -33,25 +33,24 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
     """Write the files of `texset` into the (empty) `folder`, the manifest last; returns it."""
     tex = scene.texture
     size = np.array([scene.sheet.width, scene.sheet.height])
-    versions = stage_versions(STAGE)
-    versions_line = " ".join(f"{k}={v}" for k, v in versions.items())
+    versions, comment = stage_versions(STAGE), versions_comment(STAGE)
     entries = []
     for cb in texset.cracks:
         for r in cb.sides:
             write_ply(folder / f"{r.name}.ply",
                       {"x": _f32(r.pos[:, 0]), "y": _f32(r.pos[:, 1]), "z": _f32(r.pos[:, 2]),
-                       "u": _f32(r.uv[:, 0]), "v": _f32(r.uv[:, 1])}, r.faces)
+                       "u": _f32(r.uv[:, 0]), "v": _f32(r.uv[:, 1])}, r.faces, comment)
             write_exr(folder / f"{r.name}.exr", {"Y": r.alpha},
                       {"tearsheet_crack": str(r.crack), "tearsheet_side": str(r.side),
                        "tearsheet_texel_size": repr(float(tex.texel_size)),
-                       "tearsheet_scene_digest": scene.stage_digest(STAGE), "tearsheet_versions": versions_line})
+                       "tearsheet_scene_digest": scene.stage_digest(STAGE), "tearsheet_versions": versions_line(STAGE)})
             entries.append({"crack": r.crack, "side": r.side, "mesh": f"{r.name}.ply", "alpha": f"{r.name}.exr",
                             "texels": [int(r.alpha.shape[1]), int(r.alpha.shape[0])],
                             "s_range": [float(r.s_range[0]), float(r.s_range[1])]})
     sh = texset.sheet
     uv = sh.rest / size
     write_ply(folder / SHEET_FILE, {"x": _f32(sh.pos[:, 0]), "y": _f32(sh.pos[:, 1]), "z": _f32(sh.pos[:, 2]),
-                                    "u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])}, sh.faces)
+                                    "u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])}, sh.faces, comment)
     manifest = {"step": texset.step, "scene_digest": scene.stage_digest(STAGE), "texel_size": float(tex.texel_size),
                 "fringe_width": float(tex.fringe_width), "sheet": SHEET_FILE,
                 "ribbons": sorted(entries, key=lambda e: (e["crack"], e["side"])), "versions": versions}

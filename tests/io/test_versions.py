@@ -6,10 +6,12 @@ import json
 from importlib import metadata
 
 import numpy as np
+import pytest
 
 from pipeline.io.exr import read_exr, write_exr
 from pipeline.io.layout import Layout
-from pipeline.io.versions import STAGE_PACKAGES, stage_versions
+from pipeline.io.ply import read_ply_comments
+from pipeline.io.versions import STAGE_PACKAGES, stage_versions, versions_line
 from pipeline.scene import load_scene
 from tests.conftest import MINIMAL_SCENE, run_cli
 
@@ -27,6 +29,24 @@ def test_stage_versions_are_the_installed_distributions():
                 assert v[name] == "none"
 
 
+def test_ply_comments_are_written_read_back_and_ignored_by_readers(tmp_path):
+    import trimesh
+
+    from pipeline.io.ply import read_ply, write_ply
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float32)
+    fields = {"x": points[:, 0], "y": points[:, 1], "z": points[:, 2]}
+    write_ply(tmp_path / "a.ply", fields, np.array([[0, 1, 2]]), ("versions tearsheet=0.1.0",))
+    write_ply(tmp_path / "b.ply", fields, np.array([[0, 1, 2]]))
+    assert read_ply_comments(tmp_path / "a.ply") == ["versions tearsheet=0.1.0"]
+    assert read_ply_comments(tmp_path / "b.ply") == []
+    (fa, faces_a), (fb, faces_b) = read_ply(tmp_path / "a.ply"), read_ply(tmp_path / "b.ply")
+    assert np.array_equal(faces_a, faces_b) and all(np.array_equal(fa[k], fb[k]) for k in fields)
+    assert np.allclose(trimesh.load(tmp_path / "a.ply").vertices, points)
+    with pytest.raises(ValueError):
+        write_ply(tmp_path / "c.ply", fields, np.array([[0, 1, 2]]), ("two\nlines",))
+
+
 def test_step_texture_and_frame_records_carry_their_versions(tmp_path):
     path = tmp_path / "tiny.toml"
     path.write_text(TINY)
@@ -42,6 +62,9 @@ def test_step_texture_and_frame_records_carry_their_versions(tmp_path):
     assert manifest["ribbons"], "the tiny scene should have torn by step 3"
     _, alpha_header = read_exr(layout.tex_step(k) / manifest["ribbons"][0]["alpha"])
     assert alpha_header["tearsheet_versions"] == " ".join(f"{n}={v}" for n, v in stage_versions("texture").items())
+    assert read_ply_comments(layout.step_mesh(k)) == [f"versions {versions_line('simulate')}"]
+    for ply in (layout.tex_step(k) / manifest["ribbons"][0]["mesh"], layout.tex_step(k) / manifest["sheet"]):
+        assert read_ply_comments(ply) == [f"versions {versions_line('texture')}"], ply.name
     _, header = read_exr(layout.frame(k))
     for name, version in stage_versions("render").items():
         assert header[f"{name}_version"] == version, name
