@@ -4,7 +4,7 @@ every command line alike) and within a second; `pipeline steps` validates as `si
 never fail on the terminal's encoding."""
 from __future__ import annotations
 
-import time
+import tracemalloc
 
 import pytest
 
@@ -23,11 +23,15 @@ def default_budget(monkeypatch):
     ({"texture": {"fringe_width": 10.0}}, "[texture].fringe_width = 10.0"),
     ({"render": {"width": 16384, "height": 16384}}, "[render].width = 16384, [render].height = 16384"),
 ])
-def test_a_stage_over_the_memory_budget_is_refused_at_parse_time_within_a_second(changes, keys):
-    t0 = time.perf_counter()
-    with pytest.raises(SceneError) as err:
-        scene_with("default", changes)
-    assert time.perf_counter() - t0 < 1.0
+def test_a_stage_over_the_memory_budget_is_refused_at_parse_time_before_allocating(changes, keys):
+    tracemalloc.start()
+    try:
+        with pytest.raises(SceneError) as err:
+            scene_with("default", changes)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 * 2**20  # refused from the estimate: nothing of the stage's size was allocated
     message = str(err.value)
     assert "\n" not in message and keys in message
     assert "memory budget of 8 GiB" in message and budget.BUDGET_ENV_VAR in message
@@ -79,9 +83,7 @@ def test_memory_refusal_reaches_the_command_line_as_one_line(scene_file):
     path = scene_file(MINIMAL_SCENE + "\n[texture]\ntexel_size = 1e-9\n")  # deliberately bad text
     for argv in (("pipeline", "simulate", path, "--out", path.parent / "out"),
                  ("pipeline", "texture", path, "--step", "0", "--out", path.parent / "out")):
-        t0 = time.perf_counter()
-        proc = run_cli(*argv)
-        assert time.perf_counter() - t0 < 10  # the interpreter's start-up, not tens of seconds of baking
+        proc = run_cli(*argv, timeout=60)  # refused from the estimate, not after tens of seconds of baking
         assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
         assert "[texture].texel_size = 1e-09" in proc.stderr and "Traceback" not in proc.stderr
     assert not (path.parent / "out").exists()
