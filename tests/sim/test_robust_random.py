@@ -5,7 +5,6 @@ scene that the simulation stops with its one-line StageError has published nothi
 that invariant); most must run to the end."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -98,7 +97,6 @@ def run_checked(scene: Scene) -> tuple[int, str | None]:
 
 @pytest.mark.slow
 def test_random_scenes_publish_only_valid_steps():
-    t0 = time.perf_counter()
     stopped = {}
     models = {"cst": 0, "truss": 0}
     for seed in range(N_SCENES):
@@ -107,9 +105,8 @@ def test_random_scenes_publish_only_valid_steps():
         _, message = run_checked(scene)
         if message is not None:
             stopped[seed] = (scene.material.model, message)
-    seconds = time.perf_counter() - t0
     print(f"{N_SCENES} scenes ({models}), {len(stopped)} stopped "
-          f"({sum(m == 'truss' for m, _ in stopped.values())} truss), {seconds:.1f} s")
+          f"({sum(m == 'truss' for m, _ in stopped.values())} truss)")
     for seed, (model, message) in sorted(stopped.items()):
         print(f"  seed {seed} ({model}): {message[:110]}")
     assert min(models.values()) >= N_SCENES // 5  # both models are exercised
