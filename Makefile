@@ -49,8 +49,8 @@ setup-python: $(VENV)/.installed ## the Python package and its dependencies, edi
 # PIP_CONSTRAINT also pins what the editable build itself installs. The lock used is kept beside
 # the stamp, for the test that checks the installed versions against it.
 LOCK        := requirements.lock
-EXTRAS      := test,fast
-LOCK_EXTRAS := test,fast,contact,denoise
+EXTRAS      := test,fast,plot,denoise
+LOCK_EXTRAS := test,fast,plot,denoise,contact
 $(VENV)/.installed: pyproject.toml $(LOCK)
 	python3 -m venv $(VENV)
 	PIP_CONSTRAINT=$(CURDIR)/$(LOCK) $(PY) -m pip install -q --upgrade pip setuptools
