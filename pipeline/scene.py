@@ -159,6 +159,16 @@ RENDER_KEYS = (
         "(R + T ≤ 1 per channel)", _rgb_unit, "each channel in [0, 1]"),
     Key("background", "vec3", (0.18, 0.18, 0.18), "", "radiance of the environment seen behind the sheet, linear RGB",
         _rgb_nonneg, "each channel ≥ 0"),
+    Key("sampler", "str", "ldsampler", "", "\"ldsampler\": low-discrepancy (0,2)-sequence, spp rounded up to a "
+        "power of 4 (the log says so); \"multijitter\": correlated multi-jittered; \"independent\": "
+        "uniform random", choices=("ldsampler", "multijitter", "independent")),
+    Key("seed_per_frame", "bool", False, "", "derive each frame's sampler seed from [simulation].seed and the step "
+        "(grain moves with the paper instead of staying fixed on the screen); false: every frame uses the seed"),
+    Key("denoise", "bool", False, "", "denoise the beauty with Open Image Denoise (pyoidn), guided by the albedo "
+        "and normal layers; the noisy beauty stays in the file as noisy.R/G/B"),
+    Key("split_width", "float", 0.6e-3, "m", "depth into the paper over which a torn edge thins through its "
+        "thickness (split depth 1 on the outline, 0 at this distance): lighter, more translucent paper",
+        _positive, "> 0"),
 )
 
 FARM_KEYS = (

@@ -18,12 +18,15 @@ from .errors import RenderError
 
 @dataclass(frozen=True)
 class MeshData:
-    """A triangle mesh: `positions` (n, 3) float32 m, `uv` (n, 2) float32, `faces` (m, 3) uint32."""
+    """A triangle mesh: `positions` (n, 3) float32 m, `uv` (n, 2) float32, `faces` (m, 3) uint32,
+    `normals` (n, 3) float32 unit vertex normals when the PLY has `nx ny nz` (else None: flat
+    shading from the faces)."""
 
     name: str
     positions: np.ndarray
     uv: np.ndarray
     faces: np.ndarray
+    normals: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -38,12 +41,16 @@ class Ribbon:
 
 @dataclass(frozen=True)
 class StepInputs:
-    """Everything one frame shows: the sheet and its ribbons; `files` lists what was read."""
+    """Everything one frame shows: the sheet and its ribbons; `files` lists what was read;
+    `texel_size` (m) of the alpha maps; `bounds` ((3,), (3,)) m, the whole shot's bounding box when
+    the manifest gives one (3D sheets), else None."""
 
     step: int
     sheet: MeshData
     ribbons: tuple[Ribbon, ...]
     files: tuple[str, ...]
+    texel_size: float = 0.0
+    bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
 
 def read_mesh(path: Path, name: str) -> MeshData:
@@ -66,7 +73,14 @@ def read_mesh(path: Path, name: str) -> MeshData:
     uv = np.stack([fields["u"], fields["v"]], axis=1).astype(np.float32)
     if not (np.isfinite(positions).all() and np.isfinite(uv).all()):
         raise RenderError(f"{path}: non-finite vertex positions or texture coordinates")
-    return MeshData(name, positions, uv, faces.astype(np.uint32))
+    normals = None
+    if all(k in fields for k in ("nx", "ny", "nz")):
+        normals = np.stack([fields[k] for k in ("nx", "ny", "nz")], axis=1).astype(np.float32)
+        length = np.linalg.norm(normals, axis=1)
+        if not (np.isfinite(normals).all() and (length > 0).all()):
+            raise RenderError(f"{path}: vertex normals nx ny nz must be finite and non-zero")
+        normals /= length[:, None]
+    return MeshData(name, positions, uv, faces.astype(np.uint32), normals)
 
 
 def read_alpha(path: Path, texels: tuple[int, int]) -> np.ndarray:
@@ -159,4 +173,22 @@ def read_step(out: str | Path, step: int, scene_digest: str | None = None) -> St
         alpha = read_alpha(alpha_path, texels)
         files += [str(mesh_path), str(alpha_path)]
         ribbons.append(Ribbon(crack, side, mesh, alpha))
-    return StepInputs(step, sheet, tuple(ribbons), tuple(files))
+    texel_size = manifest.get("texel_size", 0.0)
+    if ribbons and not (isinstance(texel_size, (int, float)) and texel_size > 0):
+        raise RenderError(f"{manifest_path}: texel_size = {texel_size!r}, expected a positive size (m)")
+    return StepInputs(step, sheet, tuple(ribbons), tuple(files), float(texel_size or 0.0),
+                      manifest_bounds(manifest_path, manifest.get("bounds")))
+
+
+def manifest_bounds(path: Path, value: object) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """The manifest's optional `bounds` [[xmin, ymin, zmin], [xmax, ymax, zmax]] (m), checked."""
+    if value is None:
+        return None
+    try:
+        lo, hi = (tuple(float(x) for x in corner) for corner in value)
+        ok = len(lo) == 3 and len(hi) == 3 and all(np.isfinite(lo + hi)) and all(a <= b for a, b in zip(lo, hi))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise RenderError(f"{path}: bounds = {value!r}, expected [[xmin, ymin, zmin], [xmax, ymax, zmax]] (m)")
+    return lo, hi

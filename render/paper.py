@@ -41,28 +41,49 @@ def paper_bsdf_class() -> type:
 
         def __init__(self, props: mi.Properties) -> None:
             mi.BSDF.__init__(self, props)
-            r = [float(c) for c in props["reflectance"]]
-            t = [float(c) for c in props["transmittance"]]
-            self.reflectance_rgb = tuple(r)
-            self.transmittance_rgb = tuple(t)
-            self.reflectance = mi.Color3f(*r)
-            self.transmittance = mi.Color3f(*t)
-            total = sum(r) + sum(t)
-            self.p_reflect = sum(r) / total if total > 0 else 1.0
+            r, t = props["reflectance"], props["transmittance"]
+            # Either constant RGB triples or textures (per-vertex attributes of the torn fringe).
+            self.textured = isinstance(r, mi.Texture)
+            if self.textured:
+                self.reflectance_tex, self.transmittance_tex = r, t
+                self.reflectance_rgb = self.transmittance_rgb = "texture"
+                self.p_reflect = 0.5
+            else:
+                r = [float(c) for c in r]
+                t = [float(c) for c in t]
+                self.reflectance_rgb = tuple(r)
+                self.transmittance_rgb = tuple(t)
+                self.reflectance = mi.Color3f(*r)
+                self.transmittance = mi.Color3f(*t)
+                total = sum(r) + sum(t)
+                self.p_reflect = sum(r) / total if total > 0 else 1.0
             both = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
             self.m_components = [mi.BSDFFlags.DiffuseReflection | both, mi.BSDFFlags.DiffuseTransmission | both]
             self.m_flags = self.m_components[0] | self.m_components[1]
 
-        def _lobes(self, ctx: mi.BSDFContext) -> tuple[bool, bool, float]:
+        def _rt(self, si, active):
+            """(R, T, probability of sampling reflection when both lobes are on) at `si`."""
+            if not self.textured:
+                return self.reflectance, self.transmittance, self.p_reflect
+            r = self.reflectance_tex.eval(si, active)
+            t = self.transmittance_tex.eval(si, active)
+            sr, st = r[0] + r[1] + r[2], t[0] + t[1] + t[2]
+            return r, t, dr.select(sr + st > 0, sr / (sr + st), 1.0)
+
+        def _lobes(self, ctx: mi.BSDFContext, p_both=None) -> tuple[bool, bool, float]:
             """(reflection enabled, transmission enabled, probability of sampling reflection)."""
             has_r = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection, 0)
             has_t = ctx.is_enabled(mi.BSDFFlags.DiffuseTransmission, 1)
             if has_r and has_t:
-                return True, True, self.p_reflect
+                return True, True, self.p_reflect if p_both is None else p_both
             return has_r, has_t, 1.0 if has_r else 0.0
 
+        def eval_diffuse_reflectance(self, si, active=True):
+            return self._rt(si, active)[0]
+
         def sample(self, ctx, si, sample1, sample2, active=True):
-            has_r, has_t, p_r = self._lobes(ctx)
+            R, T, p_both = self._rt(si, active)
+            has_r, has_t, p_r = self._lobes(ctx, p_both)
             cos_i = mi.Frame3f.cos_theta(si.wi)
             reflect = sample1 < p_r
             local = mi.warp.square_to_cosine_hemisphere(sample2)
@@ -75,21 +96,24 @@ def paper_bsdf_class() -> type:
             bs.sampled_component = dr.select(reflect, mi.UInt32(0), mi.UInt32(1))
             bs.sampled_type = dr.select(reflect, mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
                                         mi.UInt32(+mi.BSDFFlags.DiffuseTransmission))
-            w_r = self.reflectance / p_r if has_r and p_r > 0 else mi.Color3f(0.0)
-            w_t = self.transmittance / (1.0 - p_r) if has_t and p_r < 1 else mi.Color3f(0.0)
+            zero = mi.Color3f(0.0)
+            w_r = R / dr.maximum(p_r, 1e-6) if has_r else zero
+            w_t = T / dr.maximum(1.0 - p_r, 1e-6) if has_t else zero
             ok = active & (cos_i != 0) & (p_lobe > 0) & (local.z > 0)
-            return bs, dr.select(ok, dr.select(reflect, w_r, w_t), mi.Color3f(0.0))
+            return bs, dr.select(ok, dr.select(reflect, w_r, w_t), zero)
 
         def eval(self, ctx, si, wo, active=True):
+            R, T, _ = self._rt(si, active)
             has_r, has_t, _ = self._lobes(ctx)
             cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
-            f_r = self.reflectance if has_r else mi.Color3f(0.0)
-            f_t = self.transmittance if has_t else mi.Color3f(0.0)
+            f_r = R if has_r else mi.Color3f(0.0)
+            f_t = T if has_t else mi.Color3f(0.0)
             value = dr.select(cos_i * cos_o > 0, f_r, f_t) * (dr.abs(cos_o) * dr.inv_pi)
             return dr.select(active & (cos_i * cos_o != 0), value, mi.Color3f(0.0))
 
         def pdf(self, ctx, si, wo, active=True):
-            _, _, p_r = self._lobes(ctx)
+            _, _, p_both = self._rt(si, active)
+            _, _, p_r = self._lobes(ctx, p_both)
             cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
             p_lobe = dr.select(cos_i * cos_o > 0, p_r, 1.0 - p_r)
             return dr.select(active & (cos_i * cos_o != 0), p_lobe * dr.abs(cos_o) * dr.inv_pi, 0.0)
@@ -125,6 +149,9 @@ def paper_bsdf(reflectance: Sequence[float], transmittance: Sequence[float]) -> 
     return {"type": PLUGIN, "reflectance": mi.ScalarColor3f(*r), "transmittance": mi.ScalarColor3f(*t)}
 
 
-def masked(bsdf: dict, alpha_texture: dict) -> dict:
-    """`bsdf` inside a `mask` whose opacity is `alpha_texture` (0: the surface is absent)."""
-    return {"type": "mask", "opacity": alpha_texture, "material": bsdf}
+def vertex_paper_bsdf() -> dict:
+    """The paper BSDF reading R and T per vertex (mesh attributes `vertex_reflectance`,
+    `vertex_transmittance`, each RGB): the torn fringe, whose optics vary with its split depth."""
+    return {"type": PLUGIN,
+            "reflectance": {"type": "mesh_attribute", "name": "vertex_reflectance"},
+            "transmittance": {"type": "mesh_attribute", "name": "vertex_transmittance"}}
