@@ -95,7 +95,7 @@ def aov_layers(mi_scene: Any, cam: Camera, centre: np.ndarray, sub: int = SUBPIX
         valid = si.is_valid()
         hit = np.array(valid)
         p = np.array(si.p).T / RENDER_UNIT + centre
-        depth = np.array(si.t) / RENDER_UNIT * (np.array(ray.d).T @ forward)
+        depth = (p - np.asarray(cam.origin)) @ forward  # (the sensor's rays start on the near plane)
         piece = _attr(si, "vertex_piece", 1, valid)
         out["Z"][y0:y1] = np.where(hit, depth, np.inf).reshape(shape)
         for i, c in enumerate("XYZ"):

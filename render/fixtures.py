@@ -1,6 +1,6 @@
 """Hand-made render inputs for tests and references, independent of the simulation and texture
 stages: a flat sheet, or a sheet with a straight vertical tear at x = W/2 whose two torn-edge
-ribbons carry an alpha map. Written in the file contracts of DESIGN.md (sim PLY, texture manifest,
+ribbons carry an alpha map, or a closed crack whose two ribbons lie in one plane. Written in the file contracts of DESIGN.md (sim PLY, texture manifest,
 ribbon PLYs, alpha EXRs), so the render stage reads them exactly as it reads real builds."""
 from __future__ import annotations
 
@@ -95,4 +95,33 @@ def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaF
                         "texels": [nu, nv], "s_range": [0.0, h]})
     write_json(layout.manifest(step),
                {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu, "fringe_width": g,
+                "sheet": "sheet.ply", "ribbons": ribbons})
+
+
+def write_closed_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaFn = teeth_alpha) -> None:
+    """A crack along x = W/2 that is still closed: both sides' ribbons cover the same band
+    [W/2 − g, W/2 + g] in one plane (as at every crack tip), side 0 with v = 0 at x = W/2 − g and
+    `alpha`, side 1 with v = 0 at x = W/2 + g and the exact complement 1 − alpha at the same rest
+    point. Rendered right, the band is all paper: no slot, no z-fighting."""
+    layout = Layout(out)
+    w, h = scene.sheet.width, scene.sheet.height
+    g = RIBBON_FRACTION * w
+    mid = w / 2
+    folder = layout.tex_step(step)
+    _write_sheet(folder / "sheet.ply", scene, [(0.0, mid - g), (mid + g, w)])
+    nu, nv = RIBBON_TEXELS
+    uc, vc = np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nv) + 0.5) / nv)
+    ribbons = []
+    for side, x_inner in enumerate((mid - g, mid + g)):
+        x_outer = 2 * mid - x_inner
+        points, faces = grid(mid - g, mid + g, 0.0, h, 8, 8)
+        uv = np.stack([points[:, 1] / h, (points[:, 0] - x_inner) / (x_outer - x_inner)], axis=1)
+        name = f"crack_0000_side{side}"
+        write_ply(folder / f"{name}.ply", _mesh_fields(points, uv), faces)
+        a = alpha(uc, vc) if side == 0 else 1.0 - alpha(uc, 1.0 - vc)
+        write_exr(folder / f"{name}.exr", {"Y": np.asarray(a, dtype=np.float32)})
+        ribbons.append({"crack": 0, "side": side, "mesh": f"{name}.ply", "alpha": f"{name}.exr",
+                        "texels": [nu, nv], "s_range": [0.0, h]})
+    write_json(layout.manifest(step),
+               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu, "fringe_width": 2 * g,
                 "sheet": "sheet.ply", "ribbons": ribbons})

@@ -185,15 +185,24 @@ def cut_fringe(alpha: np.ndarray, mesh_uv: np.ndarray, mesh_positions: np.ndarra
         slots.append(np.where(corner_in[i], corners[i], -1).ravel())
         slots.append(edges[i].ravel())
     slots = np.stack(slots, axis=1)  # (cells, 8)
+    # Saddle cells (two opposite corners paper) join their corners when the cell centre (mean of the
+    # corners) is paper, else keep two corner triangles: with α and 1 − α the two sides choose
+    # opposite ways, so they tile the cell without overlap.
+    cin = np.stack([c.ravel() for c in corner_in], axis=1)
+    centre_in = (a[:-1, :-1] + a[:-1, 1:] + a[1:, 1:] + a[1:, :-1]).ravel() >= 4 * ISO
+    split02 = cin[:, 0] & cin[:, 2] & ~cin[:, 1] & ~cin[:, 3] & ~centre_in
+    split13 = cin[:, 1] & cin[:, 3] & ~cin[:, 0] & ~cin[:, 2] & ~centre_in
+    saddles = np.concatenate([slots[split02][:, [0, 1, 7]], slots[split02][:, [4, 5, 3]],
+                              slots[split13][:, [2, 3, 1]], slots[split13][:, [6, 7, 5]]])
     valid = slots >= 0
     n_valid = valid.sum(axis=1)
-    keep = (n_valid >= 3) & ~mergeable.ravel()
+    keep = (n_valid >= 3) & ~mergeable.ravel() & ~split02 & ~split13
     slots, valid, n_valid = slots[keep], valid[keep], n_valid[keep]
     # Compact each cell's valid slots to the front, keeping their (counter-clockwise) order: the
     # vertices lie on the cell's boundary in order, so they form a convex polygon: fan it.
     order = np.argsort(~valid, axis=1, kind="stable")
     poly = np.take_along_axis(slots, order, axis=1)
-    tris = [runs]
+    tris = [runs, saddles]
     for k in range(1, 5):
         has = n_valid >= k + 2
         tris.append(np.stack([poly[has, 0], poly[has, k], poly[has, k + 1]], axis=1))

@@ -30,6 +30,18 @@ def srgb_8bit(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
     return (s * 255 + 0.5).astype(np.uint8)
 
 
+def over_background(rgba: np.ndarray, header: dict) -> np.ndarray:
+    """(h, w, 3) premultiplied RGBA composited over the frame's `background` header radiance (the
+    environment the frame's matte cut away; black when the header has none)."""
+    try:
+        bg = np.array([float(x) for x in str(header.get("background", "0 0 0")).split()][:3])
+    except ValueError:
+        bg = np.zeros(3)
+    if bg.shape != (3,):
+        bg = np.zeros(3)
+    return rgba[:, :, :3] + (1.0 - rgba[:, :, 3:4]) * bg
+
+
 def _png_bytes(image: Image.Image) -> bytes:
     buf = io.BytesIO()
     image.save(buf, format="PNG")
@@ -60,8 +72,8 @@ def write_previews(out: str | Path, exposure: float = 0.0, log: Callable[[str], 
     folder = layout.preview_dir
     images, labels, written = [], [], []
     for path in frames:
-        rgba, _ = read_rgba(path)
-        img = Image.fromarray(srgb_8bit(rgba[:, :, :3], exposure), "RGB")
+        rgba, header = read_rgba(path)
+        img = Image.fromarray(srgb_8bit(over_background(rgba, header), exposure), "RGB")
         dest = folder / (path.stem + ".png")
         write_bytes(dest, _png_bytes(img))
         images.append(img)

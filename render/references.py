@@ -1,4 +1,4 @@
-"""The image-test references: two tiny shots (tests/scenes/ref_flat.toml, ref_torn.toml) rendered
+"""The image-test references: three tiny shots (tests/scenes/ref_flat.toml, ref_torn.toml, ref_closed.toml) rendered
 from `render.fixtures` inputs and stored per variant as tests/references/<variant>/<shot>.exr
 (half-float RGBA, ZIP: ~11 KB each). `python -m render references` (`make references`)
 re-renders them; tests compare fresh renders against them with `render.imagediff`."""
@@ -14,7 +14,7 @@ import OpenEXR
 from pipeline.io.atomic import atomic_path
 from pipeline.scene import load_scene
 
-from .fixtures import write_flat_fixture, write_torn_fixture
+from .fixtures import write_closed_fixture, write_flat_fixture, write_torn_fixture
 from .frame import render_frame
 from .imagediff import read_rgba
 from .variant import choose_variant
@@ -22,7 +22,8 @@ from .variant import choose_variant
 ROOT = Path(__file__).resolve().parents[1]
 SCENES_DIR = ROOT / "tests" / "scenes"
 REFERENCES_DIR = ROOT / "tests" / "references"
-FIXTURES: dict[str, Callable[..., None]] = {"ref_flat": write_flat_fixture, "ref_torn": write_torn_fixture}
+FIXTURES: dict[str, Callable[..., None]] = {"ref_flat": write_flat_fixture, "ref_torn": write_torn_fixture,
+                                            "ref_closed": write_closed_fixture}
 
 
 def reference_path(shot: str, variant: str) -> Path:

@@ -33,9 +33,12 @@ def test_frame_exr_has_rgba_float32_and_header_and_reruns_byte_identical(variant
     path = tmp_path / "frames" / "frame_0000.exr"
     data = path.read_bytes()
     channels, header = read_exr(path)
-    assert sorted(channels) == ["A", "B", "G", "R"]
+    assert sorted(channels) == sorted(["R", "G", "B", "A", "albedo.R", "albedo.G", "albedo.B", "N.X", "N.Y", "N.Z",
+                                       "Z", "P.X", "P.Y", "P.Z", "crack.Y", "piece.Y"])
     assert all(c.dtype == np.float32 and c.shape == (48, 64) for c in channels.values())
-    assert header["variant"] == variant and header["spp"] == "32" and header["seed"] == "11"
+    assert header["variant"] == variant and header["spp"] == "16" and header["seed"] == "11"
+    np.testing.assert_allclose(header["chromaticities"], (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290), atol=1e-6)
+    assert header["worldToCamera"].shape == (4, 4) and header["worldToNDC"].shape == (4, 4)
     assert header["scene_digest"] == scene.digest
     second = _cli("frame", scene_file, "--step", "0", "--out", str(tmp_path), env_variant=variant)
     assert second.returncode == 0, second.stderr

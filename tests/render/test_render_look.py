@@ -21,7 +21,8 @@ def test_back_light_only_sheet_bright_when_translucent_dark_when_opaque(variant,
 
 
 def test_lights_are_outside_the_view_so_background_surrounds_the_sheet(variant):
-    """Without the sheet, every pixel is the environment's radiance (no light seen directly)."""
+    """Without the sheet and with the emitters shown to camera rays, every pixel is the
+    environment's radiance (no light seen directly)."""
     import mitsuba as mi
 
     from render.assemble import scene_dict
@@ -30,7 +31,9 @@ def test_lights_are_outside_the_view_so_background_surrounds_the_sheet(variant):
         scene = scene_with("ref_flat", render={"width": size[0], "height": size[1], "spp": 4,
                                                "background": (0.18, 0.18, 0.18)})
         mi.set_variant(variant)
-        image = np.array(mi.render(mi.load_dict(scene_dict(scene, None)), spp=4))
+        d = scene_dict(scene, None)
+        d["integrator"]["hide_emitters"] = False  # frames hide them (the matte); here we look for them
+        image = np.array(mi.render(mi.load_dict(d), spp=4))
         np.testing.assert_allclose(image[:, :, :3], 0.18, rtol=1e-5)
 
 
@@ -40,7 +43,7 @@ def test_derived_camera_frames_the_sheet_with_margin(variant, tmp_path):
     write_flat_fixture(tmp_path, scene)
     rgba = render_rgba(scene, tmp_path, variant)
     lum = rgba[:, :, :3].mean(axis=2)
-    sheet = lum > 0.25
+    sheet = rgba[:, :, 3] > 0.5
     rows, cols = np.nonzero(sheet)
     # The sheet (wider than the image's 4:3) spans 1/margin of the width; allow a pixel of
     # partial coverage on each side.
@@ -48,4 +51,5 @@ def test_derived_camera_frames_the_sheet_with_margin(variant, tmp_path):
     h_px = w_px * scene.sheet.height / scene.sheet.width
     assert (w_px - 2) * (h_px - 2) <= sheet.sum() <= (w_px + 2) * (h_px + 2)
     assert rows.min() > 0 and cols.min() > 0 and rows.max() < 47 and cols.max() < 63
-    np.testing.assert_allclose(lum[0, :], 0.18, rtol=1e-4)
+    assert np.all(rgba[0, :, 3] == 0) and np.all(lum[0, :] == 0)  # the surroundings: matte 0, premultiplied
+    assert np.all(lum[sheet] > 0.25)
