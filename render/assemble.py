@@ -197,6 +197,8 @@ def mesh_shape(name: str, positions: np.ndarray, faces: np.ndarray, uv: np.ndarr
     (n, k) floats, names starting with "vertex_"), with `bsdf` (a scene-dict entry)."""
     import mitsuba as mi
 
+    positions = np.ascontiguousarray(positions, np.float32)
+    faces = solid_faces(positions, faces)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
     shape = mi.Mesh(name, len(positions), len(faces), props, normals is not None, True)
@@ -211,6 +213,15 @@ def mesh_shape(name: str, positions: np.ndarray, faces: np.ndarray, uv: np.ndarr
         params["vertex_normals"] = mi.Float(np.ascontiguousarray(normals, np.float32).ravel())
     params.update()
     return shape
+
+
+def solid_faces(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """`faces` (m, 3) without the triangles whose float32 `positions` (n, 3) (scene units) span no
+    area: Mitsuba's normal of such a triangle is NaN, and it covers nothing."""
+    p = np.asarray(positions, np.float32)
+    f = np.asarray(faces)
+    n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    return f[np.einsum("ij,ij->i", n, n) > np.float32(1e-30)]
 
 
 def sheet_pieces(mesh: MeshData) -> np.ndarray:

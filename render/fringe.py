@@ -77,6 +77,37 @@ def _grid_coordinates(n: int) -> np.ndarray:
     return np.concatenate([[0.0], (np.arange(n) + 0.5) / n, [1.0]])
 
 
+STRETCH_LIMIT = 4.0
+
+
+def uv_jacobians(mesh_uv: np.ndarray, positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3, 2) ∂x/∂(u, v) of each ribbon triangle (0 for a triangle degenerate in uv)."""
+    t = mesh_uv[faces]
+    x = positions[faces]
+    duv = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]], axis=2)  # (m, 2, 2): columns are uv edges
+    dx = np.stack([x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]], axis=2)  # (m, 3, 2)
+    det = duv[:, 0, 0] * duv[:, 1, 1] - duv[:, 0, 1] * duv[:, 1, 0]
+    ok = np.abs(det) > 1e-300
+    inv = np.stack([np.stack([duv[:, 1, 1], -duv[:, 0, 1]], 1), np.stack([-duv[:, 1, 0], duv[:, 0, 0]], 1)], 1)
+    inv = inv / np.where(ok, det, 1.0)[:, None, None]
+    return np.einsum("mij,mjk->mik", dx, inv) * ok[:, None, None]
+
+
+def torn_across(cut_faces: np.ndarray, uv: np.ndarray, pos: np.ndarray, tri_of: np.ndarray, mesh_uv: np.ndarray,
+                mesh_positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(k,) bool: cut triangles with an edge longer in current space than STRETCH_LIMIT × the
+    length the ribbon's maps (at either end of the edge) give its uv edge."""
+    J = uv_jacobians(mesh_uv, mesh_positions, faces)
+    scale = np.linalg.norm(J, axis=(1, 2))[tri_of]  # Frobenius norm ≥ the largest stretch
+    bad = np.zeros(len(cut_faces), bool)
+    for i, j in ((0, 1), (1, 2), (2, 0)):
+        a, b = cut_faces[:, i], cut_faces[:, j]
+        duv = np.linalg.norm(uv[b] - uv[a], axis=1)
+        dx = np.linalg.norm(pos[b] - pos[a], axis=1)
+        bad |= dx > STRETCH_LIMIT * duv * np.maximum(scale[a], scale[b]) + 1e-12
+    return bad
+
+
 def split_depth(alpha: np.ndarray, texel_size: float, split_width: float) -> np.ndarray:
     """(nv, nu) split depth of the texels: 1 − distance to the nearest clear texel / split_width,
     clipped to [0, 1] (texels are square, `texel_size` m)."""
@@ -217,11 +248,16 @@ def cut_fringe(alpha: np.ndarray, mesh_uv: np.ndarray, mesh_positions: np.ndarra
     if mesh_normals is not None:
         normals = np.einsum("pk,pkd->pd", bary, np.asarray(mesh_normals, np.float64)[corner_vertices])
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    # Drop triangles that collapse in current space (a cell squeezed to a point at a fold).
+    # Drop triangles that collapse in current space (clipped at a ribbon end, squeezed at a fold):
+    # below 1e-4 of a texel's area they show nothing, and in float32 their normals are NaN.
     e1 = pos[faces_cut[:, 1]] - pos[faces_cut[:, 0]]
     e2 = pos[faces_cut[:, 2]] - pos[faces_cut[:, 0]]
     area = np.linalg.norm(np.cross(e1, e2), axis=1)
-    faces_cut = faces_cut[area > 0]
+    faces_cut = faces_cut[area > 2e-4 * texel_size * texel_size]
+    # A cell that straddles a broken joint (the ribbon's two quads there lie on different pieces)
+    # would stretch across the gap between them: drop triangles whose edges are longer in current
+    # space than the ribbon's own map stretches their uv edges (× STRETCH_LIMIT).
+    faces_cut = faces_cut[~torn_across(faces_cut, uv_used, pos, tri_of, mesh_uv, np.asarray(mesh_positions, np.float64), faces)]
     if len(faces_cut) == 0:
         return None
     return FringeMesh(positions=pos, normals=normals, uv=uv_used, depth=depth_all[used], faces=faces_cut)

@@ -162,7 +162,7 @@ def test_cut_fringe_tiles_the_band_exactly_with_complementary_sides():
         areas.append(0.5 * np.abs(np.cross(e1, e2)[:, 2]).sum())
         assert abs(areas[-1] - np.mean(al >= 0.5) * 0.064 * 0.016) < 0.064 * 1e-3 * 2
         assert cut.depth.max() == 1.0 and cut.depth.min() == 0.0
-    np.testing.assert_allclose(sum(areas), 0.064 * 0.016, rtol=1e-9)
+    np.testing.assert_allclose(sum(areas), 0.064 * 0.016, rtol=1e-5)  # overlap or gap: ≥ 1e-3
 
 
 def test_thin_paper_is_lighter_and_more_translucent_towards_the_edge():
