@@ -17,7 +17,7 @@ import numpy as np
 
 from .assemble import RENDER_UNIT, Camera
 
-SUBPIXELS = 4  # per pixel axis: 16 rays per pixel for the filtered layers
+SUBPIXELS = 2  # per pixel axis: 4 rays per pixel for the filtered layers (16 cost 5x: 2.2 s at 640x480)
 MAX_LANES = 2 ** 22  # rays per batch
 
 

@@ -10,7 +10,8 @@ sides' paper regions are complementary in rest space (α₀ + α₁ = 1), so the
 overlap and no gap, and every surface a ray meets is paper.
 
 Split depth (how far the sheet has split through its thickness): 1 on the torn outline, falling
-linearly to 0 at `split_width` inside the paper (distance to the nearest clear texel). Thinner
+linearly to 0 at `split_width` inside the paper (distance to the nearest clear texel), and tapered
+to 0 over the inner quarter of the ribbon, so the fringe meets the uncut sheet without a step. Thinner
 paper reflects less and transmits more (Kubelka–Munk, `thin_paper`); loosened fibres scatter more
 per unit mass (`LOOSE_SCATTER`), so the fringe is lighter than the sheet and glows against a back
 light.
@@ -78,6 +79,7 @@ def _grid_coordinates(n: int) -> np.ndarray:
 
 
 STRETCH_LIMIT = 4.0
+INNER_TAPER = 0.25  # split depth ramps in over this fraction of the ribbon's width from its inner edge
 
 
 def uv_jacobians(mesh_uv: np.ndarray, positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -163,6 +165,8 @@ def cut_fringe(alpha: np.ndarray, mesh_uv: np.ndarray, mesh_positions: np.ndarra
         return None
     us, vs = _grid_coordinates(nu), _grid_coordinates(nv)
     depth_grid = np.pad(split_depth(alpha, texel_size, split_width), 1, mode="edge")
+    # Taper to 0 at the ribbon's inner edge (v = 0), where it meets the uncut sheet: no step there.
+    depth_grid *= np.clip(vs / INNER_TAPER, 0.0, 1.0)[:, None]
     R, C = a.shape
     inside = a >= ISO
     # Crossings on horizontal edges (r, c)-(r, c+1) and vertical edges (r, c)-(r+1, c).

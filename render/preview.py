@@ -1,5 +1,7 @@
 """Previews of a build's frames under OUT/preview/: one tonemapped sRGB PNG per frame
-(frame_NNNN.png), a contact sheet (contact_sheet.png) and an animated GIF (animation.gif).
+(frame_NNNN.png), a contact sheet (contact_sheet.png), an animated GIF (animation.gif) and, when an
+ffmpeg executable is found (`imageio-ffmpeg`'s bundled one, else `ffmpeg` on PATH), an H.264 MP4
+(animation.mp4, yuv420p, even frame size).
 
 Tonemapping: linear radiance × 2^exposure, clipped to [0, 1], sRGB transfer curve (IEC 61966-2-1),
 8 bits. One fixed exposure for all frames, so the animation does not flicker."""
@@ -7,6 +9,8 @@ from __future__ import annotations
 
 import io
 import math
+import shutil
+import subprocess
 from pathlib import Path
 from typing import Callable
 
@@ -85,5 +89,40 @@ def write_previews(out: str | Path, exposure: float = 0.0, log: Callable[[str], 
     buf = io.BytesIO()
     images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=GIF_FRAME_MS, loop=0)
     write_bytes(gif, buf.getvalue())
-    log(f"preview: {len(frames)} frame PNG(s), {sheet}, {gif}")
-    return written + [sheet, gif]
+    written += [sheet, gif]
+    mp4 = folder / "animation.mp4"
+    if write_mp4(mp4, images):
+        written.append(mp4)
+    log(f"preview: {len(frames)} frame PNG(s), {sheet}, {gif}" + (f", {mp4}" if mp4 in written else
+                                                                  " (no ffmpeg: no MP4)"))
+    return written
+
+
+def ffmpeg_executable() -> str | None:
+    """imageio-ffmpeg's bundled ffmpeg, else `ffmpeg` on PATH, else None."""
+    try:
+        import imageio_ffmpeg
+
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
+        return shutil.which("ffmpeg")
+
+
+def write_mp4(path: Path, images: list[Image.Image], fps: float = 1000.0 / GIF_FRAME_MS) -> bool:
+    """Encode `images` as an H.264 MP4 at `path` (atomically); False when no ffmpeg is found."""
+    exe = ffmpeg_executable()
+    if exe is None:
+        return False
+    w, h = images[0].size
+    w2, h2 = w - w % 2, h - h % 2  # yuv420p needs even sizes
+    raw = b"".join(np.asarray(img)[:h2, :w2].tobytes() for img in images)
+    tmp = path.with_name(f".{path.name}.tmp.mp4")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w2}x{h2}",
+           "-r", f"{fps:g}", "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-fflags", "+bitexact", str(tmp)]
+    result = subprocess.run(cmd, input=raw, capture_output=True)
+    if result.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise RenderError(f"{path}: ffmpeg failed ({result.stderr.decode(errors='replace').strip().splitlines()[-1:]})")
+    tmp.replace(path)
+    return True

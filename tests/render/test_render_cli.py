@@ -35,7 +35,11 @@ def test_preview_writes_pngs_contact_sheet_and_gif(variant, tmp_path):
         render_frame(scene, tmp_path, step, log=lambda s: None, variant=variant)
     write_previews(tmp_path, log=lambda s: None)
     folder = tmp_path / "preview"
-    assert {p.name for p in folder.iterdir()} == {"frame_0000.png", "frame_0001.png", "contact_sheet.png", "animation.gif"}
+    from render.preview import ffmpeg_executable
+
+    mp4 = {"animation.mp4"} if ffmpeg_executable() else set()  # the MP4 only where an ffmpeg is found
+    assert {p.name for p in folder.iterdir()} == {"frame_0000.png", "frame_0001.png", "contact_sheet.png",
+                                                  "animation.gif"} | mp4
     gif = Image.open(folder / "animation.gif")
     assert gif.n_frames == 2 and Image.open(folder / "frame_0000.png").size == (64, 48)
 
