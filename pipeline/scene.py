@@ -43,6 +43,7 @@ class Key:
     expected: str = ""  # what the check wants, for the error message
     choices: tuple[str, ...] = ()
     optional: bool = False  # default None means "derived" (documented in doc)
+    shell_only: bool = False  # only `[simulation] mechanics = "shell"` reads it: an error with "paper"
 
 
 def _positive(v: Any) -> bool:
@@ -105,6 +106,8 @@ MATERIAL_KEYS = (
         "is a toughness per unit length and crack paths converge under refinement", choices=("paper", "length_scaled")),
     Key("reference_length", "float", 0.0125, "m", "\"length_scaled\" only: the element size h_ref at which τ "
         "is the paper's τ (the default mesh's cell size)", _positive, "> 0"),
+    Key("density", "float", 800.0, "kg/m³", "shell only: mass density ρ (80 g/m² office paper at 0.1 mm); the mass "
+        "per area ρ t carries inertia and gravity", _positive, "> 0", shell_only=True),
 )
 
 SIMULATION_KEYS = (
@@ -119,6 +122,30 @@ SIMULATION_KEYS = (
         "(CHOLMOD via scikit-sparse, direct), \"pcg\" (conjugate gradients warm-started from the previous step, "
         "preconditioned by the last factorization); \"auto\": cholmod when scikit-sparse is installed, else splu",
         choices=("auto", "splu", "cholmod", "pcg")),
+    Key("mechanics", "str", "paper", "", "\"paper\": the paper's 2D linear step applied for good (Sato et al.); "
+        "\"shell\": a geometrically nonlinear thin shell in 3D (St. Venant–Kirchhoff membrane, Kirchhoff–Love "
+        "bending, gravity, time), tearing by the same criterion on its membrane stress (README \"Shell mechanics\")",
+        choices=("paper", "shell")),
+    Key("integrator", "str", "implicit_euler", "", "shell only: \"implicit_euler\": each step is one frame of "
+        "`time_step` seconds in `substeps` implicit Euler substeps (Newton on the incremental potential); "
+        "\"static\": the equilibrium under each step's loads, continued from the previous step (no inertia; "
+        "pieces without an anchor are held)", choices=("implicit_euler", "static"), shell_only=True),
+    Key("time_step", "float", 1.0 / 24.0, "s", "shell only: simulated time per step (one frame; 1/24 s)",
+        lambda v: 0.0 < v <= 10.0, "0 < time_step ≤ 10", shell_only=True),
+    Key("substeps", "int", 8, "", "shell only: implicit Euler substeps per step (Δt = time_step / substeps)",
+        lambda v: 1 <= v <= 10000, "1 ≤ substeps ≤ 10000", shell_only=True),
+    Key("gravity", "vec3", (0.0, 0.0, -9.81), "m/s²", "shell only: gravitational acceleration (z towards the "
+        "viewer, so the default pulls the sheet away from the default camera)", shell_only=True),
+    Key("damping_mass", "float", 0.0, "1/s", "shell only: Rayleigh mass-proportional damping α, a force −α M v "
+        "(air drag of the whole sheet; damps slow swinging)", _non_negative, "≥ 0", shell_only=True),
+    Key("damping_stiffness", "float", 0.0, "s", "shell only: Rayleigh stiffness-proportional damping β, a force "
+        "−β K v (internal friction; damps fast vibration)", _non_negative, "≥ 0", shell_only=True),
+    Key("newton_tolerance", "float", 1.0e-7, "m", "shell only: Newton stops when its largest position update "
+        "(and edge rotation times the element size) falls below this", lambda v: 0.0 < v <= 1.0,
+        "0 < newton_tolerance ≤ 1", shell_only=True),
+    Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations per substep (the log and the step "
+        "record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",
+        shell_only=True),
 )
 
 TEXTURE_KEYS = (
@@ -184,12 +211,22 @@ SECTIONS: dict[str, tuple[Key, ...]] = {
 
 # --- the parsed scene ---------------------------------------------------------------------------
 
-def _section_class(name: str, keys: tuple[Key, ...]) -> type:
-    fields = [(k.name, Any, field(default=k.default)) for k in keys]
+def _section_class(name: str, keys: tuple[Key, ...], extra: tuple = ()) -> type:
+    fields = [(k.name, Any, field(default=k.default)) for k in keys] + list(extra)
     return dataclasses.make_dataclass(name, fields, frozen=True)
 
 
-Sheet = _section_class("Sheet", SHEET_KEYS)
+@dataclass(frozen=True)
+class Cut:
+    """A pre-cut slit: the rest mesh is cut along the polyline `points` (m, sheet coordinates, at
+    least 2) before step 0; the slit is a crack born at step 0."""
+
+    points: tuple[tuple[float, float], ...]
+    key: str
+
+
+# [sheet] also holds `cuts`, an array of tables ([[sheet.cuts]]), parsed apart from the plain keys.
+Sheet = _section_class("Sheet", SHEET_KEYS, (("cuts", Any, field(default=())),))
 Material = _section_class("Material", MATERIAL_KEYS)
 Simulation = _section_class("Simulation", SIMULATION_KEYS)
 Texture = _section_class("Texture", TEXTURE_KEYS)
@@ -199,37 +236,49 @@ _SECTION_CLASSES = {"sheet": Sheet, "material": Material, "simulation": Simulati
                     "texture": Texture, "render": Render, "farm": Farm}
 
 
+Box = tuple[tuple[float, float], tuple[float, float]]  # ((xmin, ymin), (xmax, ymax)), m, rest space
+
+
 @dataclass(frozen=True)
 class FixedPoint:
-    """A fixed (Dirichlet) point; `at` in sheet coordinates (m), snapped to the nearest node."""
+    """A fixed (Dirichlet) point; `at` in sheet coordinates (m), snapped to the nearest node, or a
+    rest-space rectangle `box` (every node inside or on its border; then `at` is None)."""
 
-    at: tuple[float, float]
+    at: tuple[float, float] | None
     key: str  # key path for messages, e.g. "[[loads.fixed]][1]"
     radius: float = 0.0  # m: every node within it is held (0: the nearest node only)
+    box: Box | None = None
 
 
 @dataclass(frozen=True)
 class ForcePoint:
-    """A point force (N) applied every step at the node nearest `at` (m), times its load curve:
-    `keys` ((t, scale), ...) with t the step number, linear between keys, clamped (None: scale 1)."""
+    """A force (N, (fx, fy, fz); fz = 0 unless the scene is a shell) applied every step at the node
+    nearest `at` (m), or spread over a `radius` or a `box`, times its load curve: `keys`
+    ((t, scale), ...) with t the step number, linear between keys, clamped (None: scale 1)."""
 
-    at: tuple[float, float]
-    force: tuple[float, float]
+    at: tuple[float, float] | None
+    force: tuple[float, float, float]
     key: str
     keys: tuple[tuple[float, float], ...] | None = None
     radius: float = 0.0  # m: spread over the nodes within it by nodal area (0: the nearest node)
+    box: Box | None = None
 
 
 @dataclass(frozen=True)
 class GripPoint:
-    """A grip: the node nearest `at` (m) is moved by `displacement` (m per step) times its load curve
-    `keys` (as for forces), a prescribed (Dirichlet) displacement instead of a force."""
+    """A grip: the node nearest `at` (m) (or every node within `radius`, or in `box`) is moved by
+    `displacement` (m per step, (dx, dy, dz)) times its load curve `keys` (as for forces), a
+    prescribed (Dirichlet) displacement instead of a force. Instead of a displacement per step a grip
+    may follow `path` ((t, dx, dy, dz), ...): its offset from the rest position at step t, linear in
+    between and clamped outside (then `displacement` is None)."""
 
-    at: tuple[float, float]
-    displacement: tuple[float, float]
+    at: tuple[float, float] | None
+    displacement: tuple[float, float, float] | None
     key: str
     keys: tuple[tuple[float, float], ...] | None = None
     radius: float = 0.0  # m: every node within it is gripped (0: the nearest node only)
+    box: Box | None = None
+    path: tuple[tuple[float, float, float, float], ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -302,7 +351,10 @@ class Scene:
                     for entry in entries:
                         lines += ["", f"[[loads.{kind}]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
             else:
-                lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+                plain = {k: v for k, v in table.items() if not (section == "sheet" and k == "cuts")}
+                lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+                for entry in table.get("cuts", []) if section == "sheet" else []:
+                    lines += ["", "[[sheet.cuts]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
         return "\n".join(lines).lstrip() + "\n"
 
     def write(self, path: str | Path) -> Path:
@@ -426,21 +478,60 @@ def _parse_keys(path: str, keypath: str, value: Any) -> tuple[tuple[float, float
                      "expected a list of [t, scale] pairs (t = step number, increasing)")
 
 
-_LOAD_ENTRIES = {  # kind: (required keys, optional keys)
-    "fixed": (("at",), ("radius",)),
-    "force": (("at", "force"), ("keys", "radius")),
-    "grip": (("at", "displacement"), ("keys", "radius")),
+_LOAD_ENTRIES = {  # kind: (required keys, optional keys); "at" may be replaced by "box"
+    "fixed": (("at",), ("radius", "box")),
+    "force": (("at", "force"), ("keys", "radius", "box")),
+    "grip": (("at", "displacement"), ("keys", "radius", "box", "path")),
 }
-_MISSING = {"at": "[x, y] in m", "force": "[fx, fy] in N", "displacement": "[dx, dy] in m per step"}
+_MISSING = {"at": "[x, y] in m (or a box = [[xmin, ymin], [xmax, ymax]])", "force": "[fx, fy] or [fx, fy, fz] in N",
+            "displacement": "[dx, dy] or [dx, dy, dz] in m per step (or a path = [[t, dx, dy, dz], ...])"}
+_PLANAR = "out of the sheet's plane needs [simulation] mechanics = \"shell\" (the paper's mechanics is 2D)"
 
 
-def _parse_loads(path: str, table: Any, sheet: Any) -> Loads:
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _parse_vector(path: str, keypath: str, value: Any, unit: str) -> tuple[float, float, float]:
+    """A vec2 or vec3 (a vec2 has z = 0), as a 3-tuple of floats."""
+    if not (isinstance(value, list) and len(value) in (2, 3) and all(_is_number(x) for x in value)):
+        raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
+                         f"expected a list of 2 or 3 numbers ({unit})")
+    v = tuple(float(x) for x in value)
+    return v if len(v) == 3 else (v[0], v[1], 0.0)
+
+
+def _parse_box(path: str, keypath: str, value: Any) -> Box:
+    ok = (isinstance(value, list) and len(value) == 2
+          and all(isinstance(c, list) and len(c) == 2 and all(_is_number(x) for x in c) for c in value))
+    if ok:
+        (x0, y0), (x1, y1) = value
+        if x0 <= x1 and y0 <= y1:
+            return (float(x0), float(y0)), (float(x1), float(y1))
+    raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
+                     "expected [[xmin, ymin], [xmax, ymax]] in m with xmin ≤ xmax and ymin ≤ ymax")
+
+
+def _parse_path(path: str, keypath: str, value: Any) -> tuple[tuple[float, float, float, float], ...]:
+    """A grip path: a non-empty list of [t, dx, dy, dz] (or [t, dx, dy]) with strictly increasing t."""
+    ok = (isinstance(value, list) and len(value) > 0
+          and all(isinstance(p, list) and len(p) in (3, 4) and all(_is_number(x) for x in p) for p in value))
+    if ok:
+        pts = tuple(tuple(float(x) for x in p) + (() if len(p) == 4 else (0.0,)) for p in value)
+        if all(b[0] > a[0] for a, b in zip(pts, pts[1:])):
+            return pts
+    raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
+                     "expected a list of [t, dx, dy, dz] (t = step number, increasing; offsets from rest in m)")
+
+
+def _parse_loads(path: str, table: Any, sheet: Any, shell: bool) -> Loads:
     if not isinstance(table, dict):
         raise SceneError(f"{path}: [loads] must be a table with [[loads.fixed]] and [[loads.force]] entries")
     for k in table:
         if k not in _LOAD_ENTRIES:
             raise SceneError(f"{path}: [loads].{k}: unknown key (known: {', '.join(_LOAD_ENTRIES)})")
     parsed: dict[str, list] = {kind: [] for kind in _LOAD_ENTRIES}
+    radius_key = Key("radius", "float", 0.0, "m", "", _non_negative, "≥ 0")
     for kind, (required, optional) in _LOAD_ENTRIES.items():
         entries = table.get(kind, [])
         if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
@@ -451,28 +542,83 @@ def _parse_loads(path: str, table: Any, sheet: Any) -> Loads:
             for k in e:
                 if k not in allowed:
                     raise SceneError(f"{path}: {where}.{k}: unknown key (known: {', '.join(allowed)})")
+            alternatives = {"at": "box", "displacement": "path"}
             for k in required:
-                if k not in e:
+                alt = alternatives.get(k)
+                if alt in e and k in e:
+                    raise SceneError(f"{path}: {where}.{alt}: given together with {k}, expected one of them")
+                if k not in e and (alt is None or alt not in e):
                     raise SceneError(f"{path}: {where}.{k}: missing, expected {_MISSING[k]}")
-            at = _parse_point(path, f"{where}.at", e["at"], sheet)
+            box = _parse_box(path, f"{where}.box", e["box"]) if "box" in e else None
+            at = _parse_point(path, f"{where}.at", e["at"], sheet) if "at" in e else None
+            if box is not None and "radius" in e:
+                raise SceneError(f"{path}: {where}.radius: not with a box (the box names the nodes itself)")
             keys = _parse_keys(path, f"{where}.keys", e["keys"]) if "keys" in e else None
-            radius = (_coerce(path, f"{where}.radius", Key("radius", "float", 0.0, "m", "", _non_negative, "≥ 0"),
-                              e["radius"]) if "radius" in e else 0.0)
+            radius = _coerce(path, f"{where}.radius", radius_key, e["radius"]) if "radius" in e else 0.0
             if kind == "fixed":
-                parsed[kind].append(FixedPoint(at, where, radius))
+                parsed[kind].append(FixedPoint(at, where, radius, box))
             elif kind == "force":
-                f = _coerce(path, f"{where}.force", Key("force", "vec2", None, "N", ""), e["force"])
-                parsed[kind].append(ForcePoint(at, f, where, keys, radius))
+                f = _parse_vector(path, f"{where}.force", e["force"], "N")
+                if f[2] != 0.0 and not shell:
+                    raise SceneError(f"{path}: {where}.force = {_fmt(e['force'])}: a force {_PLANAR}")
+                parsed[kind].append(ForcePoint(at, f, where, keys, radius, box))
             else:
-                d = _coerce(path, f"{where}.displacement", Key("displacement", "vec2", None, "m", ""),
-                            e["displacement"])
-                parsed[kind].append(GripPoint(at, d, where, keys, radius))
+                d, route = None, None
+                if "path" in e:
+                    if keys is not None:
+                        raise SceneError(f"{path}: {where}.keys: not with a path (the path gives the offset per step)")
+                    route = _parse_path(path, f"{where}.path", e["path"])
+                    if not shell and any(p[3] != 0.0 for p in route):
+                        raise SceneError(f"{path}: {where}.path: a grip path {_PLANAR}")
+                else:
+                    d = _parse_vector(path, f"{where}.displacement", e["displacement"], "m per step")
+                    if d[2] != 0.0 and not shell:
+                        raise SceneError(f"{path}: {where}.displacement = {_fmt(e['displacement'])}: a grip "
+                                         f"moving {_PLANAR}")
+                parsed[kind].append(GripPoint(at, d, where, keys, radius, box, route))
     fixed, grips = parsed["fixed"], parsed["grip"]
-    if len(fixed) + len(grips) < 2:
+    if not shell and len(fixed) + len(grips) < 2:
         what = f"{len(fixed)} fixed point(s)" + (f" and {len(grips)} grip(s)" if grips else "")
         raise SceneError(f"{path}: [[loads.fixed]]: {what}, expected at least 2 "
                          "to remove the sheet's rigid motion")
     return Loads(tuple(fixed), tuple(parsed["force"]), tuple(grips))
+
+
+def _parse_cuts(path: str, value: Any, sheet: Any) -> tuple[Cut, ...]:
+    """[[sheet.cuts]]: each a table with `points`, a polyline of at least 2 points on the sheet."""
+    if not isinstance(value, list) or not all(isinstance(e, dict) for e in value):
+        raise SceneError(f"{path}: [sheet].cuts must be an array of tables ([[sheet.cuts]] with points = [[x, y], ...])")
+    cuts = []
+    for i, e in enumerate(value, start=1):
+        where = f"[[sheet.cuts]][{i}]"
+        for k in e:
+            if k != "points":
+                raise SceneError(f"{path}: {where}.{k}: unknown key (known: points)")
+        if "points" not in e:
+            raise SceneError(f"{path}: {where}.points: missing, expected [[x, y], ...] in m (at least 2 points)")
+        pts = e["points"]
+        if not isinstance(pts, list) or len(pts) < 2:
+            raise SceneError(f"{path}: {where}.points = {_fmt(pts) if not isinstance(pts, dict) else 'a table'}, "
+                             "expected a list of at least 2 [x, y] points in m")
+        points = tuple(_parse_point(path, f"{where}.points[{j}]", q, sheet) for j, q in enumerate(pts, start=1))
+        if any(a == b for a, b in zip(points, points[1:])):
+            raise SceneError(f"{path}: {where}.points: two consecutive points are equal, expected a polyline")
+        cuts.append(Cut(points, where))
+    return tuple(cuts)
+
+
+def _check_mechanics(path: str, doc: dict, shell: bool) -> None:
+    """Refuse shell-only keys in a paper scene (nothing is silently ignored)."""
+    if shell:
+        return
+    for section, keys in SECTIONS.items():
+        table = doc.get(section)
+        if not isinstance(table, dict):
+            continue
+        for k in keys:
+            if k.shell_only and k.name in table:
+                raise SceneError(f"{path}: [{section}].{k.name}: only the shell mechanics reads it; set "
+                                 "[simulation] mechanics = \"shell\" or remove the key")
 
 
 def parse_scene_text(text: str, path: str = "<scene>") -> Scene:
@@ -497,10 +643,19 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
     for k in doc:
         if k not in allowed:
             raise SceneError(f"{path}: [{k}]: unknown section (known: {', '.join(sorted(allowed))})")
-    parts = {name_: _parse_section(path, name_, doc.get(name_, {})) for name_ in SECTIONS}
-    if "loads" not in doc:
+    sheet_table = doc.get("sheet", {})
+    cuts_value = sheet_table.get("cuts") if isinstance(sheet_table, dict) else None
+    if isinstance(sheet_table, dict) and "cuts" in sheet_table:
+        sheet_table = {k: v for k, v in sheet_table.items() if k != "cuts"}
+    parts = {name_: _parse_section(path, name_, sheet_table if name_ == "sheet" else doc.get(name_, {}))
+             for name_ in SECTIONS}
+    if cuts_value is not None:
+        parts["sheet"] = dataclasses.replace(parts["sheet"], cuts=_parse_cuts(path, cuts_value, parts["sheet"]))
+    shell = parts["simulation"].mechanics == "shell"
+    _check_mechanics(path, doc, shell)
+    if "loads" not in doc and not shell:
         raise SceneError(f"{path}: [loads]: missing, expected [[loads.fixed]] (at least 2) and [[loads.force]] entries")
-    loads = _parse_loads(path, doc["loads"], parts["sheet"])
+    loads = _parse_loads(path, doc.get("loads", {}), parts["sheet"], shell)
     r = parts["render"]
     for c in range(3):
         if r.reflectance[c] + r.transmittance[c] > 1.0:
@@ -579,18 +734,28 @@ def key_table_markdown() -> str:
             default = "derived" if k.default is None else _fmt(k.default)
             allowed = f" Allowed: {k.expected}." if k.expected else ""
             rows.append(f"| `[{section}] {k.name}` | {k.kind} | `{default}` | {k.unit} | {k.doc}.{allowed} |")
-    rows.append("| `[[loads.fixed]] at` | vec2 | (at least 2 fixed points or grips) | m | a fixed point, snapped to the "
-                "nearest node (the snap distance is printed). Must be on the sheet. |")
+    rows.append("| `[[sheet.cuts]] points` | list of [x, y] | (no cuts) | m | a pre-cut slit: the rest mesh is cut "
+                "along this polyline (at least 2 points on the sheet) before step 0, a crack born at step 0; it "
+                "starts at the node nearest the first point (from an interior point the first cut opens one element "
+                "to either side). |")
+    rows.append("| `[[loads.fixed]] at` | vec2 | (paper: at least 2 fixed points or grips) | m | a fixed point, snapped "
+                "to the nearest node (the snap distance is printed). Must be on the sheet. |")
     rows.append("| `[[loads.fixed]] radius`, `[[loads.force]] radius`, `[[loads.grip]] radius` | float | `0.0` | m | "
                 "the load acts on every node within `radius` of `at` (a force split by nodal area), not just the "
                 "nearest; a point load is singular, so mesh-independent results need a radius. Allowed: ≥ 0. |")
-    rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 | (none) | m, N | a force applied every "
-                "step at the node nearest `at`; not on a fixed node or grip. |")
+    rows.append("| `[[loads.fixed]] box`, `[[loads.force]] box`, `[[loads.grip]] box` | [[xmin, ymin], [xmax, ymax]] "
+                "| (none) | m | instead of `at`: every node in this rest-space rectangle or on its border (a clamp, a "
+                "hand); a force is split by nodal area. A box holding no node is an error. |")
+    rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 or vec3 | (none) | m, N | a force applied every "
+                "step at the node nearest `at`; not on a fixed node or grip. A z component needs the shell. |")
     rows.append("| `[[loads.force]] keys` | list of [t, scale] | (scale 1) | step, | load curve: the force "
                 "times scale(t) at step t, linear between keys (t increasing), clamped outside them. |")
-    rows.append("| `[[loads.grip]] at`, `displacement` | vec2, vec2 | (none) | m, m per step | a moving grip: "
-                "the node nearest `at` is displaced by `displacement` every step (prescribed, not a force); "
-                "fixed points and grips together must be at least 2. |")
+    rows.append("| `[[loads.grip]] at`, `displacement` | vec2, vec2 or vec3 | (none) | m, m per step | a moving grip: "
+                "the node nearest `at` is displaced by `displacement` every step (prescribed, not a force). A z "
+                "component needs the shell. |")
     rows.append("| `[[loads.grip]] keys` | list of [t, scale] | (scale 1) | step, | load curve of the grip's "
                 "displacement, as for forces. |")
+    rows.append("| `[[loads.grip]] path` | list of [t, dx, dy, dz] | (none) | step, m | instead of `displacement`: "
+                "the grip's offset from its rest position at step t, linear in between, clamped outside (t "
+                "increasing); in the shell the offset is reached linearly over each step's substeps. |")
     return "\n".join(rows)

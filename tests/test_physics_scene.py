@@ -32,7 +32,7 @@ def test_new_keys_default_to_the_papers_method():
     (("force = [20.0, 0.0]", "force = [20.0, 0.0]\nramp = 1"), "[[loads.force]][2].ramp", "unknown key"),
     (("[simulation]", "[[loads.grip]]\nat = [0.1, 0.1]\n\n[simulation]"), "[[loads.grip]][1].displacement", "missing"),
     (("[simulation]", "[[loads.grip]]\nat = [0.1, 0.1]\ndisplacement = [1.0]\n\n[simulation]"),
-     "[[loads.grip]][1].displacement", "a list of 2 numbers"),
+     "[[loads.grip]][1].displacement", "a list of 2 or 3 numbers"),
     (("[simulation]", "[[loads.grip]]\nat = [0.1, 0.1]\ndisplacement = [0.0, 0.0]\nkeys = 3\n\n[simulation]"),
      "[[loads.grip]][1].keys", "[t, scale] pairs"),
     (("[simulation]", "[[loads.grip]]\nat = [0.1, 0.9]\ndisplacement = [0.0, 0.0]\n\n[simulation]"),

@@ -28,7 +28,7 @@ def test_default_scene_loads_with_defaults_filled_in():
     (("[simulation]", "[simulation]\nsteps_typo = 3"), "[simulation].steps_typo", "unknown key"),
     (("steps = 3", "steps = 2.5"), "[simulation].steps", "an integer"),
     (("at = [0.05, 0.0]", "at = [0.5, 0.0]"), "[[loads.fixed]][1].at", "a point on the sheet"),
-    (("force = [10.0, 0.0]", "force = [10.0]"), "[[loads.force]][2].force", "a list of 2 numbers"),
+    (("force = [10.0, 0.0]", "force = [10.0]"), "[[loads.force]][2].force", "a list of 2 or 3 numbers"),
 ])
 def test_bad_value_names_file_key_and_expectation(edit, key, expected):
     text = MINIMAL_SCENE.replace(*edit, 1)  # bad TOML on purpose: the parser's own messages

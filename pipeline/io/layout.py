@@ -2,11 +2,13 @@
 (the Makefile's targets repeat it, and tests/test_makefile.py checks that they agree).
 
     OUT/digests/{simulate,texture,render}   per-stage scene digests (rewritten only when they change)
-    OUT/sim/step_NNNN.ply, .cracks.json     the simulation, one mesh and crack record per step
+    OUT/sim/step_NNNN.ply, .cracks.json     the simulation, one mesh and crack record per step,
+    OUT/sim/step_NNNN.json                  and one step record (reactions, energies, Newton)
     OUT/sim/.done                           written last by the simulation (its steps and digest)
     OUT/tex/step_NNNN/                      one texture set per step, manifest.json written last
     OUT/frames/frame_NNNN.exr               one frame per step
     OUT/preview/                            tonemapped PNGs, contact sheet, animation
+    OUT/plots/                              force-displacement and energy plots of the step records
     OUT/farm/logs/, slurm/, openjd/         the render farm's per-task logs and job files
 
 OUT defaults to build/<scene name>, relative to the working directory.
@@ -63,6 +65,14 @@ class Layout:
 
     def step_cracks(self, k: int) -> Path:
         return self.sim_dir / f"{step_name(k)}.cracks.json"
+
+    def step_record(self, k: int) -> Path:
+        return self.sim_dir / f"{step_name(k)}.json"
+
+    @property
+    def plots_dir(self) -> Path:
+        """`python -m pipeline plot`'s figures of the step records."""
+        return self.out / "plots"
 
     def step_files(self) -> list[Path]:
         """The step files now in sim/ (any step number), sorted."""

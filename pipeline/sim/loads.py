@@ -1,4 +1,5 @@
-"""Loads over the step sequence: load curves that scale a force or a grip's displacement per step.
+"""Loads over the step sequence: load curves that scale a force or a grip's displacement per step,
+and grip paths (offsets from rest per step).
 
 A load curve is a list of keys (t, scale) with increasing t; t is the step number k (the simulation
 is static per step and has no physical time, paper §2), the scale is linear between keys and
@@ -21,3 +22,34 @@ def curve_scale(keys: tuple[tuple[float, float], ...] | None, k: int) -> float:
 def curve_scales(curves: tuple, k: int) -> np.ndarray:
     """(c,) scales at step k of c load curves (each a keys tuple or None)."""
     return np.array([curve_scale(c, k) for c in curves], dtype=np.float64)
+
+
+def path_offset(path: tuple[tuple[float, float, float, float], ...], k: float) -> np.ndarray:
+    """(3,) offset (m) from rest of a grip path at step k ≥ 1: linear between its [t, dx, dy, dz]
+    points, clamped to the first / last point's offset outside them. Step 0 is the unloaded sheet,
+    so the offset there is 0 whatever the path says."""
+    if k <= 0:
+        return np.zeros(3)
+    t = np.array([p[0] for p in path])
+    return np.array([np.interp(float(k), t, np.array([p[i] for p in path])) for i in (1, 2, 3)])
+
+
+def grip_increment(grip, k: int) -> np.ndarray:
+    """(3,) displacement (m) of a grip during step k (from step k − 1 to k): its displacement per
+    step times its load curve at k, or the change of its path's offset."""
+    if grip.path is not None:
+        return path_offset(grip.path, k) - path_offset(grip.path, k - 1)
+    return np.array(grip.displacement) * curve_scale(grip.keys, k)
+
+
+def grip_offsets(grips: tuple, k: int) -> np.ndarray:
+    """(g, 3) offsets (m) from rest of every grip at the end of step k ≥ 0: the sum of its
+    increments over steps 1 … k."""
+    out = np.zeros((len(grips), 3))
+    for i, g in enumerate(grips):  # loops over the scene's few grips
+        if g.path is not None:
+            out[i] = path_offset(g.path, k)
+        else:
+            total = sum(curve_scale(g.keys, j) for j in range(1, k + 1))
+            out[i] = np.array(g.displacement) * total
+    return out

@@ -37,11 +37,13 @@ from pipeline.sim.fem import element_matrices, element_stress, shape_gradients
 from pipeline.sim.formation import element_factor, make_formation
 from pipeline.sim.fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
                        split_stress, symmetric_eigen)
-from pipeline.sim.loads import curve_scales
+from pipeline.sim.anchors import cut_sheet, resolve_loads
+from pipeline.sim.loads import curve_scales, grip_increment
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
-from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, nearest_node, signed_areas
+from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, signed_areas
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import motion_problem, sheet_problem
+from pipeline.sim.sanity import published_problem as sanity_published_problem
 from pipeline.scene import Scene
 from pipeline.sim.solver import SolverCache, solve_elements
 from pipeline.tolerances import TOL
@@ -63,6 +65,13 @@ class State:
     solver_cache: SolverCache | None = None  # the previous step's factorization and solution
     grip: np.ndarray | None = None
     force_load: np.ndarray | None = None  # (k,) int: which [[loads.force]] each force entry belongs to
+    fixed_load: np.ndarray | None = None  # (n,) int: which [[loads.fixed]] holds each node (−1: none)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) current positions (m), z = 0: the paper's sheet stays in its plane."""
+        pos = self.mesh.pos
+        return np.column_stack([pos, np.zeros(len(pos))])
 
     @property
     def anchored(self) -> np.ndarray:
@@ -91,6 +100,9 @@ class StepReport:
     held_pieces: int = 0
     ignored_forces: int = 0
     seconds: dict = field(default_factory=dict)
+    loads: tuple = ()  # the step record's per-load reactions (pipeline.sim.record)
+    energy: dict = field(default_factory=dict)  # J, the step record's energies
+    newton: tuple = ()  # per substep {"iterations", "residual"} (shell); empty for a linear solve
 
 
 def initial_mesh(scene: Scene) -> Mesh:
@@ -102,75 +114,27 @@ def initial_mesh(scene: Scene) -> Mesh:
     return jittered_mesh(sh.width, sh.height, sh.resolution, sh.jitter, rng)
 
 
-def load_nodes(mesh: Mesh, at: tuple[float, float], radius: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Nodes a load at `at` (m) acts on and their (k,) weights summing to 1: the nearest node when
-    `radius` is 0, else every node within `radius` (m, rest space) weighted by its lumped area
-    (a third of its triangles' areas), so a spread force is a mesh-independent traction. Also the
-    distance (m) to the nearest node, for the log."""
-    i, dist = nearest_node(mesh.rest, at)
-    if radius == 0.0:
-        return np.array([i], dtype=np.int64), np.ones(1), dist
-    d = np.hypot(mesh.rest[:, 0] - at[0], mesh.rest[:, 1] - at[1])
-    nodes = np.flatnonzero(d <= radius)
-    if len(nodes) == 0:
-        return np.array([i], dtype=np.int64), np.ones(1), dist
-    area = np.abs(signed_areas(mesh.rest, mesh.tris))
-    lumped = np.bincount(mesh.tris.ravel(), weights=np.repeat(area / 3.0, 3), minlength=mesh.n_nodes)
-    w = lumped[nodes]
-    return nodes.astype(np.int64), w / w.sum(), dist
-
-
-def _snap_log(key: str, mesh: Mesh, nodes: np.ndarray, dist: float, radius: float) -> str:
-    if radius == 0.0:
-        i = int(nodes[0])
-        x, y = mesh.rest[i]
-        return f"{key}.at snapped to node {i} at ({x:.6g}, {y:.6g}) m ({dist * 1e3:.3g} mm away)"
-    return f"{key}.at acts on {len(nodes)} node(s) within {radius * 1e3:.3g} mm"
-
-
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> State:
-    """Mesh and snapped loads; raises SceneError for a sheet float64 cannot mesh (sanity.sheet_problem)
-    and for loads that cannot be applied."""
+    """Mesh (with the scene's pre-cut slits) and snapped loads; raises SceneError for a sheet float64
+    cannot mesh (sanity.sheet_problem) and for loads that cannot be applied."""
     problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
     if problem:
         raise scene.error("[sheet]", problem)
-    mesh = initial_mesh(scene)
-    fixed = np.zeros(mesh.n_nodes, dtype=bool)
-    for fp in scene.loads.fixed:
-        idx, _, dist = load_nodes(mesh, fp.at, fp.radius)
-        log(_snap_log(fp.key, mesh, idx, dist, fp.radius))
-        fixed[idx] = True
-    if fixed.sum() < 2 and not scene.loads.grip:
-        raise scene.error("[[loads.fixed]]", "all fixed points snap to the same node; expected at least 2 "
-                          "distinct nodes to remove the sheet's rigid motion (move them apart or refine the mesh)")
-    grip = None
-    if scene.loads.grip:
-        grip = np.full(mesh.n_nodes, -1, dtype=np.int64)
-        for g, gp in enumerate(scene.loads.grip):
-            idx, _, dist = load_nodes(mesh, gp.at, gp.radius)
-            log(_snap_log(gp.key, mesh, idx, dist, gp.radius))
-            if (fixed[idx] | (grip[idx] >= 0)).any():
-                raise scene.error(f"{gp.key}.at", f"acts on node {int(idx[0])}, which is already fixed or gripped; "
-                                  "expected free nodes")
-            grip[idx] = g
-        if (fixed | (grip >= 0)).sum() < 2:
-            raise scene.error("[[loads.grip]]", "fixed points and grips snap to fewer than 2 distinct nodes; "
-                              "expected at least 2 to remove the sheet's rigid motion")
-    anchored = fixed if grip is None else fixed | (grip >= 0)
-    nodes, forces, owner = [], [], []
-    for j, fp in enumerate(scene.loads.force):
-        idx, w, dist = load_nodes(mesh, fp.at, fp.radius)
-        log(_snap_log(fp.key, mesh, idx, dist, fp.radius))
-        if anchored[idx].any():
-            what = "fixed" if fixed[idx].any() else "gripped"
-            raise scene.error(f"{fp.key}.at", f"snaps to node {int(idx[anchored[idx]][0])}, which is {what}; "
-                              f"expected a free node (a force on a {what} node does nothing)")
-        nodes.extend(idx.tolist())
-        forces.extend([fp.force] if fp.radius == 0.0 else (w[:, None] * np.array(fp.force)).tolist())
-        owner.extend([j] * len(idx))
-    return State(mesh=mesh, fixed=fixed, force_nodes=np.array(nodes, dtype=np.int64),
-                 forces=np.array(forces, dtype=np.float64).reshape(-1, 2), grip=grip,
-                 force_load=np.array(owner, dtype=np.int64))
+    mesh, cracks = cut_sheet(scene, initial_mesh(scene))
+    ln = resolve_loads(scene, mesh, log, min_anchors=2)
+    return State(mesh=mesh, fixed=ln.fixed, force_nodes=ln.force_nodes, forces=np.ascontiguousarray(ln.forces[:, :2]),
+                 grip=ln.grip, force_load=ln.force_load, cracks=cracks, fixed_load=ln.fixed_load)
+
+
+def initial_report(state: State) -> StepReport:
+    """The report of step 0, the unloaded sheet."""
+    zero = np.zeros(state.mesh.n_nodes)
+    return StepReport(step=0, zeta_max=zero, sigma_max=zero)
+
+
+def published_problem(state: State, report: StepReport) -> str | None:
+    """Why the step's values must not be written (pipeline.sim.sanity.published_problem), or None."""
+    return sanity_published_problem(state.mesh.pos, {"ζ maxima": report.zeta_max, "σ maxima": report.sigma_max})
 
 
 def held_nodes(mesh: Mesh, fixed: np.ndarray) -> tuple[np.ndarray, int]:
@@ -231,14 +195,33 @@ def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None
 
 
 def _prescribed_values(state: State, scene: Scene, k: int, held: np.ndarray) -> np.ndarray:
-    """(2n,) prescribed displacements (m) at step k: each grip's displacement times its load curve."""
+    """(2n,) prescribed displacements (m) at step k: each grip's displacement times its load curve
+    (or its path's change over the step)."""
     n = state.mesh.n_nodes
     values = np.zeros((n, 2))
     gripped = (state.grip >= 0) & ~held
-    per_grip = np.array([g.displacement for g in scene.loads.grip]) * \
-        curve_scales(tuple(g.keys for g in scene.loads.grip), k)[:, None]
+    per_grip = np.array([grip_increment(g, k)[:2] for g in scene.loads.grip])
     values[gripped] = per_grip[state.grip[gripped]]
     return values.ravel()
+
+
+def paper_reactions(scene: Scene, state: State, internal: np.ndarray, forces: np.ndarray, active: np.ndarray,
+                    held: np.ndarray, k: int) -> tuple[dict, ...]:
+    """The step record's loads: per [[loads.fixed]] and [[loads.grip]] entry the reaction (N), the
+    sum of K u over its nodes (the force the support exerts on the sheet, K u = f + R with f = 0
+    there); per [[loads.force]] entry the force applied this step (0 where it acts on a held piece)."""
+    out = []
+    fixed_load = state.fixed_load
+    for i in range(len(scene.loads.fixed)):
+        nodes = (fixed_load == i) & ~held if fixed_load is not None else np.zeros(len(internal), dtype=bool)
+        out.append(("fixed", i, internal[nodes].sum(axis=0)))
+    for i in range(len(scene.loads.grip)):
+        nodes = (state.grip == i) & ~held
+        out.append(("grip", i, internal[nodes].sum(axis=0)))
+    owner = state.force_load if state.force_load is not None else np.arange(len(forces))
+    for i in range(len(scene.loads.force)):
+        out.append(("force", i, forces[(owner == i) & active].sum(axis=0)))
+    return tuple({"kind": kind, "index": i, "reaction": [float(r[0]), float(r[1]), 0.0]} for kind, i, r in out)
 
 
 def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
@@ -268,6 +251,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     u, cache = solve_elements(scene.simulation.solver, Ke, dofs, ~(state.anchored | held), f, state.solver_cache,
                               values)
     u = u.reshape(n, 2)
+    internal = np.bincount(dofs.ravel(), weights=np.einsum("mij,mj->mi", Ke, u.ravel()[dofs]).ravel(), minlength=2 * n)
+    loads = paper_reactions(scene, state, internal.reshape(n, 2), forces, active, held, k)
+    energy = {"membrane": 0.5 * float(u.ravel() @ internal), "bending": 0.0, "kinetic": 0.0, "gravity": 0.0}
     t1 = time.perf_counter()
     problem = motion_problem(scene, mesh.pos, u, mesh.tris)  # before anything reads the new geometry
     if problem:
@@ -297,7 +283,8 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
                                    TOL.break_separation * h, scene.simulation.max_breaks_per_step)
     t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows
     carried = {"zeta_max": frozen(zeta_max), "sigma_max": frozen(sigma_max), "fixed": state.fixed, "held": held}
-    breaking = Breaking(moved, carried, None if state.grip is None else {"grip": state.grip})
+    labels = {k_: v for k_, v in (("grip", state.grip), ("fixed_load", state.fixed_load)) if v is not None}
+    breaking = Breaking(moved, carried, labels)
     cracks, done, ids = state.cracks, [], []
     for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
         result = breaking.break_node(brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
@@ -319,9 +306,9 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     t4 = time.perf_counter()
     new_state = State(mesh=moved, fixed=fixed, force_nodes=state.force_nodes, forces=state.forces, cracks=cracks,
                       held=held, held_pieces=n_held, solver_cache=cache, grip=grip,
-                      force_load=state.force_load)
+                      force_load=state.force_load, fixed_load=arrays.get("fixed_load"))
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max, broken=done[0] if done else None,
                         crack_id=ids[0] if ids else None, breaks=tuple(done), crack_ids=tuple(ids),
-                        held_pieces=n_held, ignored_forces=int((~active).sum()),
+                        held_pieces=n_held, ignored_forces=int((~active).sum()), loads=loads, energy=energy,
                         seconds={"solve": t1 - t0, "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3})
     return new_state, report

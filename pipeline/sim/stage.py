@@ -1,6 +1,12 @@
 """The simulation stage: the one loop over a scene's steps (`simulate`, a generator that the CLI, the
 bench, the convergence study and the tests all use) and the step files it writes
-(`python -m pipeline simulate SCENE`: OUT/sim/step_NNNN.{ply,cracks.json}, then OUT/sim/.done).
+(`python -m pipeline simulate SCENE`: OUT/sim/step_NNNN.{ply,cracks.json,json}, then OUT/sim/.done).
+
+The two mechanics are peers behind one interface: a module with `initial_state(scene, log)`,
+`step(state, scene, k) -> (state, StepReport)` and `published_problem(state, report)`:
+pipeline.sim.simulate (the paper's, `[simulation] mechanics = "paper"`) and
+pipeline.sim.shell.mechanics (`"shell"`). Their states both have `mesh` (the rest-space mesh the
+remesher cuts), `cracks` and `positions` (n, 3).
 
 Files follow DESIGN.md's contracts; each record holds the simulation's stage digest (the scene's
 sheet, material, loads and simulation sections), which the texture stage checks, and the versions
@@ -23,8 +29,8 @@ from pipeline.io.ply import ply_bytes
 from pipeline.io.versions import stage_versions, versions_comment
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
-from pipeline.sim.sanity import published_problem
-from pipeline.sim.simulate import State, StepReport, initial_state, step
+from pipeline.sim import simulate as paper
+from pipeline.sim.simulate import StepReport
 
 STAGE = "simulate"
 
@@ -40,7 +46,7 @@ class Step:
     step did (breaks, per-vertex ζ and σ maxima), for inspection."""
 
     index: int
-    state: State
+    state: object  # the mechanics' state: pipeline.sim.simulate.State or pipeline.sim.shell.mechanics.ShellState
     report: StepReport
     seconds: dict
 
@@ -54,8 +60,7 @@ class Step:
 
     @cached_property
     def positions(self) -> np.ndarray:
-        pos = self.state.mesh.pos
-        return np.column_stack([pos, np.zeros(len(pos))])
+        return self.state.positions
 
     @cached_property
     def cracks(self) -> list[dict]:
@@ -64,23 +69,32 @@ class Step:
         return [crk.crack_record(c, mesh, index) for c in self.state.cracks]
 
 
+def mechanics(scene: Scene):
+    """The module of the scene's mechanics (see the module docstring)."""
+    if scene.simulation.mechanics == "shell":
+        from pipeline.sim.shell import mechanics as shell
+
+        return shell
+    return paper
+
+
 def simulate(scene: Scene, log: Callable[[str], None] = lambda s: None) -> Iterator[Step]:
     """The steps 0 … scene.simulation.steps of `scene`, one at a time (each step needs the one
     before). Loads are snapped and validated before step 0 (SceneError); `log` gets the snap lines.
     A step that cannot be computed or would publish garbage (a singular system, a non-finite value,
     a runaway or inverted sheet: pipeline.sim.sanity) raises StageError "step k/N: ..." instead of
     being yielded, so nothing after the last sane step is ever written."""
-    state = initial_state(scene, log)
-    zero = np.zeros(state.mesh.n_nodes)
-    yield Step(0, state, StepReport(step=0, zeta_max=zero, sigma_max=zero), {})
+    mech = mechanics(scene)
+    state = mech.initial_state(scene, log)
+    yield Step(0, state, mech.initial_report(state), {})
     steps = scene.simulation.steps
     for k in range(1, steps + 1):
         try:
             with np.errstate(all="ignore"):  # a non-finite result is reported below, as one line
-                state, report = step(state, scene, k)
+                state, report = mech.step(state, scene, k)
         except StageError as exc:
             raise StageError(f"step {k}/{steps}: {exc}") from None
-        problem = published_problem(state.mesh.pos, {"ζ maxima": report.zeta_max, "σ maxima": report.sigma_max})
+        problem = mech.published_problem(state, report)
         if problem:
             raise StageError(f"step {k}/{steps}: {problem}")
         yield Step(k, state, report, report.seconds)
@@ -90,13 +104,18 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
     """The step's PLY and cracks JSON (contract in DESIGN.md), as bytes keyed by file name."""
     mesh = s.state.mesh
     uv = mesh.rest / np.array([scene.sheet.width, scene.sheet.height])
-    fields = {
-        "x": mesh.pos[:, 0].astype(np.float32), "y": mesh.pos[:, 1].astype(np.float32),
-        "z": np.zeros(mesh.n_nodes, dtype=np.float32),
+    x = s.positions
+    fields = {"x": x[:, 0].astype(np.float32), "y": x[:, 1].astype(np.float32), "z": x[:, 2].astype(np.float32)}
+    if scene.simulation.mechanics == "shell":  # the paper's sheet is flat: its files keep their bytes
+        from pipeline.sim.shell.energy import vertex_normals
+
+        nrm = vertex_normals(x, mesh.tris).astype(np.float32)
+        fields.update({"nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2]})
+    fields.update({
         "u": uv[:, 0].astype(np.float32), "v": uv[:, 1].astype(np.float32),
         "zeta_max": s.report.zeta_max.astype(np.float32), "sigma_max": s.report.sigma_max.astype(np.float32),
-    }
-    record = {
+    })
+    cracks = {
         "step": s.index,
         "scene_digest": scene.stage_digest(STAGE),
         "sheet": [scene.sheet.width, scene.sheet.height],
@@ -105,7 +124,29 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
         "versions": stage_versions(STAGE),
     }
     name = step_name(s.index)
-    return {f"{name}.ply": ply_bytes(fields, mesh.tris, versions_comment(STAGE)), f"{name}.cracks.json": record_json(record)}
+    return {f"{name}.ply": ply_bytes(fields, mesh.tris, versions_comment(STAGE)),
+            f"{name}.cracks.json": record_json(cracks), f"{name}.json": record_json(step_record(scene, s))}
+
+
+def step_record(scene: Scene, s: Step) -> dict:
+    """The step record (DESIGN.md): per load its reaction (N, the force the support exerts on the
+    sheet; for a force load the force applied), the energies (J) and the Newton iterations and final
+    residual of every substep (empty for the paper's linear solve)."""
+    sim = scene.simulation
+    r = s.report
+    energy = {k: float(r.energy.get(k, 0.0)) for k in ("membrane", "bending", "kinetic", "gravity")}
+    record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}
+    if sim.mechanics == "shell":
+        record["time"] = s.index * sim.time_step if sim.integrator == "implicit_euler" else None
+    record.update({"loads": list(r.loads) if r.loads else zero_loads(scene), "energy": energy,
+                   "newton": list(r.newton), "versions": stage_versions(STAGE)})
+    return record
+
+
+def zero_loads(scene: Scene) -> list[dict]:
+    """The step record's loads of the unloaded sheet (step 0): every reaction 0."""
+    kinds = (("fixed", scene.loads.fixed), ("grip", scene.loads.grip), ("force", scene.loads.force))
+    return [{"kind": kind, "index": i, "reaction": [0.0, 0.0, 0.0]} for kind, entries in kinds for i in range(len(entries))]
 
 
 def write_step(scene: Scene, s: Step, out: str | Path) -> list[Path]:
@@ -127,6 +168,13 @@ def _step_line(s: Step, steps: int, seconds: float) -> str:
             f"{x.node} (ζ = {x.eigenvalue:.4g} N, crack {c})" for x, c in zip(report.breaks, report.crack_ids)))
     extra = f", holding {report.held_pieces} loose piece(s)" if report.held_pieces else ""
     extra += f", ignoring {report.ignored_forces} force(s) on them" if report.ignored_forces else ""
+    if report.newton:
+        its = sum(n["iterations"] for n in report.newton)
+        extra += f", Newton {its} iteration(s) in {len(report.newton)} substep(s)"
+        stuck = [i for i, n in enumerate(report.newton) if not n["converged"]]
+        if stuck:
+            extra += (f", NOT CONVERGED in {len(stuck)} substep(s) (largest final residual "
+                      f"{max(report.newton[i]['residual'] for i in stuck):.3g}; raise newton_iterations or substeps)")
     return f"step {s.index}/{steps}: {mesh.n_nodes} nodes, {mesh.n_tris} triangles, {what}{extra}, {seconds:.3f} s"
 
 
@@ -136,7 +184,7 @@ def _remove_steps_after(layout: Layout, last: int) -> None:
             stale.unlink()
 
 
-def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> State:
+def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print):
     """Simulate all steps of `scene` into OUT/sim/ and write OUT/sim/.done last; step files of
     higher step numbers left by an earlier, longer run are removed. Returns the last state.
     A step that is not sane (StageError from `simulate`) stops the run: the steps before it stay,
@@ -149,8 +197,10 @@ def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> St
     remove_stale_temps(layout.sim_dir)  # what a killed run left (writers that are gone), not a live run's
     layout.sim_done.unlink(missing_ok=True)
     log(f"step 0/{steps}: {s.state.mesh.n_nodes} nodes, {s.state.mesh.n_tris} triangles (unloaded sheet)")
+    lo, hi = s.positions.min(axis=0), s.positions.max(axis=0)
     while True:
         write_step(scene, s, out)
+        lo, hi = np.minimum(lo, s.positions.min(axis=0)), np.maximum(hi, s.positions.max(axis=0))
         if s.index > 0:
             log(_step_line(s, steps, time.perf_counter() - t0))
         t0 = time.perf_counter()
@@ -162,6 +212,8 @@ def run(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> St
             _remove_steps_after(layout, s.index)  # an earlier run's later steps must not pass for this run's
             raise
     _remove_steps_after(layout, steps)
-    write_json(layout.sim_done, {"steps": steps, "scene_digest": scene.stage_digest(STAGE),
-                                 "versions": stage_versions(STAGE)})
+    done = {"steps": steps, "scene_digest": scene.stage_digest(STAGE), "versions": stage_versions(STAGE)}
+    if scene.simulation.mechanics == "shell":  # the whole shot's box, which the render's default camera frames
+        done["bounds"] = [[float(v) for v in lo], [float(v) for v in hi]]
+    write_json(layout.sim_done, done)
     return s.state

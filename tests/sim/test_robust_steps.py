@@ -63,7 +63,7 @@ def test_a_stopped_run_leaves_no_step_of_an_earlier_run(tmp_path):
     extreme = scene_with(sane, name="same", material={"youngs_modulus": 1e-300}, loads=_forces(1e300))
     proc, sim_dir = _simulate_cli(extreme, tmp_path)
     _assert_one_line_error(proc, sim_dir, 1, 3, "non-finite")
-    assert sorted(p.name for p in sim_dir.glob("step_*")) == ["step_0000.cracks.json", "step_0000.ply"]
+    assert sorted(p.name for p in sim_dir.glob("step_*")) == ["step_0000.cracks.json", "step_0000.json", "step_0000.ply"]
 
 
 def test_published_problem_names_non_finite_fields():
