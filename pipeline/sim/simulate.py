@@ -205,6 +205,39 @@ def _prescribed_values(state: State, scene: Scene, k: int, held: np.ndarray) -> 
     return values.ravel()
 
 
+def fracture_candidates(scene: Scene, mesh: Mesh, zeta: np.ndarray, zeta_principal: tuple,
+                        factor: np.ndarray | None) -> tuple[Break, ...]:
+    """The nodes to break this step, in order (paper §3.2.4, or the length-scaled / fibre /
+    multi-break criteria of pipeline.sim.fracture), from the nodes' separation tensors `zeta`."""
+    mat = scene.material
+    if is_paper_fracture(scene):
+        brk = select_break(zeta, mat.toughness, principal=zeta_principal)
+        return () if brk is None else (brk,)
+    tau_along, tau_across, h = node_toughness(scene, mesh, factor)
+    return select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
+                         TOL.break_separation * h, scene.simulation.max_breaks_per_step)
+
+
+def apply_breaks(scene: Scene, breaking: Breaking, candidates: tuple[Break, ...], cracks: tuple, k: int,
+                 drop_when_loose: tuple[str, ...] = ()) -> tuple[tuple, list[Break], list[int]]:
+    """Break the `candidates` one after the other on `breaking`'s sheet (rest space) and record the
+    cuts in the crack records; returns the cracks, the breaks done and the crack id of each.
+    drop_when_loose: carried values to forget when a cut's far end was split (a piece may have
+    come loose)."""
+    done, ids = [], []
+    for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
+        result = breaking.break_node(brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
+        if result is None:
+            continue
+        if any(c.end_split for c in result.cuts):
+            for key in drop_when_loose:
+                breaking.drop(key)
+        cracks, crack_id = crk.grow(cracks, breaking.mesh, result.cuts, k)
+        done.append(brk)
+        ids.append(crack_id)
+    return cracks, done, ids
+
+
 def paper_reactions(scene: Scene, state: State, internal: np.ndarray, forces: np.ndarray, active: np.ndarray,
                     held: np.ndarray, k: int) -> tuple[dict, ...]:
     """The step record's loads: per [[loads.fixed]] and [[loads.grip]] entry the reaction (N), the
@@ -274,29 +307,14 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
                          "(the stresses overflow float64)")
     sigma_max = nodal_average(mesh.tris, sigma_eigen[1], area, n)
     moved = mesh.with_(pos=frozen(cur))  # hands the fresh positions over without a copy
-    if is_paper_fracture(scene):
-        brk = select_break(zeta, mat.toughness, principal=zeta_principal)
-        candidates = () if brk is None else (brk,)
-    else:
-        tau_along, tau_across, h = node_toughness(scene, mesh, factor)
-        candidates = select_breaks(zeta, tau_along, tau_across, fibre_direction(mat), mesh.rest,
-                                   TOL.break_separation * h, scene.simulation.max_breaks_per_step)
+    candidates = fracture_candidates(scene, mesh, zeta, zeta_principal, factor)
     t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows
     carried = {"zeta_max": frozen(zeta_max), "sigma_max": frozen(sigma_max), "fixed": state.fixed, "held": held}
     labels = {k_: v for k_, v in (("grip", state.grip), ("fixed_load", state.fixed_load)) if v is not None}
     breaking = Breaking(moved, carried, labels)
-    cracks, done, ids = state.cracks, [], []
-    for brk in candidates:  # loops over this step's breaks (at most max_breaks_per_step)
-        result = breaking.break_node(brk.node, brk.direction, ((0.0, 0.0), (scene.sheet.width, scene.sheet.height)))
-        if result is None:
-            continue
-        # A piece can only come loose where a cut reached the boundary or a crack (its far end was
-        # split); otherwise the pieces, and so the held nodes, stay (new vertices join their parents').
-        if any(c.end_split for c in result.cuts):
-            breaking.drop("held")
-        cracks, crack_id = crk.grow(cracks, breaking.mesh, result.cuts, k)
-        done.append(brk)
-        ids.append(crack_id)
+    # A piece can only come loose where a cut reached the boundary or a crack (its far end was
+    # split); otherwise the pieces, and so the held nodes, stay (new vertices join their parents').
+    cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k, drop_when_loose=("held",))
     t3 = time.perf_counter()
     # The arrays of the new sheet, assembled once for the next step and the step file (remeshing
     # itself only edited what it changed): timed apart, as "arrays".

@@ -26,6 +26,7 @@ from pipeline.errors import StageError
 from pipeline.io.atomic import record_json, remove_stale_temps, write_bytes, write_json
 from pipeline.io.layout import Layout, step_name
 from pipeline.io.ply import ply_bytes
+from pipeline.geometry import vertex_normals
 from pipeline.io.versions import stage_versions, versions_comment
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
@@ -107,8 +108,6 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
     x = s.positions
     fields = {"x": x[:, 0].astype(np.float32), "y": x[:, 1].astype(np.float32), "z": x[:, 2].astype(np.float32)}
     if scene.simulation.mechanics == "shell":  # the paper's sheet is flat: its files keep their bytes
-        from pipeline.sim.shell.energy import vertex_normals
-
         nrm = vertex_normals(x, mesh.tris).astype(np.float32)
         fields.update({"nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2]})
     fields.update({

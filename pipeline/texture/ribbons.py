@@ -145,7 +145,7 @@ def bake_crack(crack: CrackLine, mesh: StepMesh, scene: Scene, taken: shapely.Ge
         rest, pos, uv, faces = split_broken_joints(crack.edges[side], t, F, c, rest, pos, uv, faces)
         alpha = alpha_lambda[side] if side == 1 else alpha_lambda[side][::-1]
         sides.append(RibbonSide(crack=crack.id, side=side, rest=rest, pos=pos, uv=uv,
-                                faces=rb.orient_ccw(pos, faces), alpha=np.ascontiguousarray(alpha),
+                                faces=rb.orient_ccw(rest, faces), alpha=np.ascontiguousarray(alpha),
                                 s_range=(s0, s1)))
     return CrackBake(sides=(sides[0], sides[1]), quads=rb.quad_polygons(lower, upper))
 

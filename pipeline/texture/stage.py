@@ -2,6 +2,7 @@
 written into a temporary folder beside OUT/tex/step_NNNN/ and renamed into place, manifest last."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
@@ -16,6 +17,7 @@ from pipeline.io.atomic import old_prefix, remove_stale_temps, temp_prefix, writ
 from pipeline.io.exr import write_exr
 from pipeline.io.layout import MANIFEST_FILE, Layout
 from pipeline.io.ply import write_ply
+from pipeline.geometry import vertex_normals
 from pipeline.io.versions import stage_versions, versions_comment, versions_line
 from pipeline.scene import Scene
 from pipeline.texture.inputs import read_step
@@ -29,17 +31,29 @@ def _f32(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
 
-def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
-    """Write the files of `texset` into the (empty) `folder`, the manifest last; returns it."""
+def _vertex_fields(pos: np.ndarray, uv: np.ndarray, faces: np.ndarray, normals: bool) -> dict:
+    """A mesh's PLY vertex fields: x y z, with `normals` nx ny nz (area-weighted, faces counter-
+    clockwise in rest space, so the normal is the sheet's front), then u v."""
+    fields = {"x": _f32(pos[:, 0]), "y": _f32(pos[:, 1]), "z": _f32(pos[:, 2])}
+    if normals:
+        nrm = vertex_normals(pos, faces)
+        fields.update({"nx": _f32(nrm[:, 0]), "ny": _f32(nrm[:, 1]), "nz": _f32(nrm[:, 2])})
+    fields.update({"u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])})
+    return fields
+
+
+def write_texture_set(scene: Scene, texset: TextureSet, folder: Path, bounds: list | None = None) -> dict:
+    """Write the files of `texset` into the (empty) `folder`, the manifest last; returns it.
+    bounds: the whole shot's 3D box [[xmin, ymin, zmin], [xmax, ymax, zmax]] (m) from the
+    simulation's .done record (shell scenes), which the render's default camera frames."""
     tex = scene.texture
     size = np.array([scene.sheet.width, scene.sheet.height])
     versions, comment = stage_versions(STAGE), versions_comment(STAGE)
+    shell = scene.simulation.mechanics == "shell"  # a 3D sheet: meshes carry vertex normals
     entries = []
     for cb in texset.cracks:
         for r in cb.sides:
-            write_ply(folder / f"{r.name}.ply",
-                      {"x": _f32(r.pos[:, 0]), "y": _f32(r.pos[:, 1]), "z": _f32(r.pos[:, 2]),
-                       "u": _f32(r.uv[:, 0]), "v": _f32(r.uv[:, 1])}, r.faces, comment)
+            write_ply(folder / f"{r.name}.ply", _vertex_fields(r.pos, r.uv, r.faces, shell), r.faces, comment)
             write_exr(folder / f"{r.name}.exr", {"Y": r.alpha},
                       {"tearsheet_crack": str(r.crack), "tearsheet_side": str(r.side),
                        "tearsheet_texel_size": repr(float(tex.texel_size)),
@@ -49,11 +63,12 @@ def write_texture_set(scene: Scene, texset: TextureSet, folder: Path) -> dict:
                             "s_range": [float(r.s_range[0]), float(r.s_range[1])]})
     sh = texset.sheet
     uv = sh.rest / size
-    write_ply(folder / SHEET_FILE, {"x": _f32(sh.pos[:, 0]), "y": _f32(sh.pos[:, 1]), "z": _f32(sh.pos[:, 2]),
-                                    "u": _f32(uv[:, 0]), "v": _f32(uv[:, 1])}, sh.faces, comment)
+    write_ply(folder / SHEET_FILE, _vertex_fields(sh.pos, uv, sh.faces, shell), sh.faces, comment)
     manifest = {"step": texset.step, "scene_digest": scene.stage_digest(STAGE), "texel_size": float(tex.texel_size),
                 "fringe_width": float(tex.fringe_width), "sheet": SHEET_FILE,
                 "ribbons": sorted(entries, key=lambda e: (e["crack"], e["side"])), "versions": versions}
+    if bounds is not None:
+        manifest["bounds"] = bounds
     write_json(folder / MANIFEST_FILE, manifest)
     return manifest
 
@@ -77,6 +92,17 @@ def non_finite(texset: TextureSet) -> str | None:
         if bad := _bad_count(a):
             return f"{bad} non-finite {what} value(s)"
     return None
+
+
+def _shot_bounds(layout: Layout) -> list | None:
+    """The shot's 3D box from OUT/sim/.done (present for shell scenes), or None."""
+    try:
+        bounds = json.loads(layout.sim_done.read_text()).get("bounds")
+    except (OSError, ValueError, AttributeError):
+        return None
+    ok = (isinstance(bounds, list) and len(bounds) == 2
+          and all(isinstance(c, list) and len(c) == 3 and all(isinstance(v, (int, float)) for v in c) for c in bounds))
+    return bounds if ok else None
 
 
 def _replace_folder(tmp: Path, final: Path) -> None:
@@ -116,7 +142,7 @@ def bake_step(scene: Scene, out_dir: str | Path, step: int, log: Callable[[str],
         umask = os.umask(0)
         os.umask(umask)
         tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; the folder is an ordinary output
-        write_texture_set(scene, texset, tmp)
+        write_texture_set(scene, texset, tmp, _shot_bounds(layout))
         _replace_folder(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
