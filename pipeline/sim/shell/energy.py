@@ -1,0 +1,352 @@
+"""Elastic energy of the shell (membrane + bending) for one sheet topology: its value, exact gradient
+and sparse Hessian, optionally made positive semi-definite for Newton, assembled deterministically.
+
+Dofs. q = [x.ravel(), φ] of length 3n + e: the current positions x (n, 3) m in the order
+x0, y0, z0, x1, … and one edge dof φ_e (rad) per edge of `ShellTopology.edges` (the rotation of the
+edge's director away from the mean of its faces' normals; pipeline.sim.shell.bending). The edge dof
+of a clamped edge does not enter the energy (its row and column are zero): the solver fixes it,
+with the clamped vertices (`ShellEnergy.clamped_edge_dofs`).
+
+Element. Every face owns one 21-dof element (its corners, the vertices across its edges, its three
+edge dofs; `bending.local_dofs`): the membrane (`membrane.membrane_terms`, on the corners) plus the
+bending (A ½ κᵀ D_b κ, D_b = t³/12 · D). The Hessian is the sum of the element Hessians, scattered
+into CSR by a pattern computed once per topology (`ScatterPattern`): each call then costs one
+`np.bincount` in a fixed order, so the same q gives the same bytes.
+
+PSD projection (project=True, for Newton): Gauss–Newton for the bending term, ∇IIᵀ Q ∇II (PSD by
+construction: Q = A Mᵀ D_b M is PSD), plus the membrane's 9 × 9 element Hessian with its negative
+eigenvalues clamped to zero (batched `np.linalg.eigh`). The alternative, per-face eigenvalue
+clamping of the whole 21 × 21 element Hessian, is project="eigen". Measured on this project's
+2-core machine (`python -m tests.sim.shell.bench_shell`), evaluate(order=2):
+    10k triangles: exact 0.23 s, Gauss–Newton 0.24 s, eigen 0.61 s;
+    100k triangles: exact 6.8 s, Gauss–Newton 9.0 s, eigen 15.5 s;
+and a line-searched static Newton solve of the clamped cantilever (16 cells, 2 % of gravity) took
+77 iterations with Gauss–Newton against 76 with eigen clamping (57 exact). Same iterations at 40 %
+of the cost: Gauss–Newton is the default. Both are exact at a stress-free flat state.
+Gauss–Newton drops the bending curvature term Σ_i (Q II)_i ∇²II_i, which matters at large moments
+(folds): use "eigen" there if Newton stalls.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from pipeline.sim.fem import shape_gradients
+from pipeline.sim.shell import bending
+from pipeline.sim.shell.membrane import deformation_gradient, green_strain, membrane_terms, second_piola
+from pipeline.geometry import vertex_normals
+from pipeline.sim.shell.topology import ShellTopology, carry_edge_dofs, shell_topology
+
+__all__ = ["Evaluation", "ShellEnergy", "ScatterPattern", "assemble", "vertex_normals", "carry_edge_dofs",
+           "project_psd"]
+
+PROJECTIONS = ("eigen", "gauss-newton")
+TERMS = ("membrane", "bending")
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """value: J, total elastic energy; parts: {"membrane": J, "bending": J}; grad: (3n + e,) J per
+    dof (J/m for positions, J/rad for edge dofs) or None; hess: (3n + e, 3n + e) CSR, symmetric,
+    PSD-projected when asked, or None."""
+
+    value: float
+    parts: dict
+    grad: np.ndarray | None
+    hess: sp.csr_matrix | None
+
+
+class ScatterPattern:
+    """The CSR structure of the sum of (m, d, d) element matrices at (m, d) global dofs, and the
+    position of every element entry in its data array, computed once (a sort of vertex/edge node
+    pairs, d²/9 smaller than sorting the dof pairs). `assemble(Ke)` is one bincount.
+
+    Nodes: a vertex v (3 dofs 3v…3v+2) or an edge e (1 dof 3n + e); `local_nodes` (d,) and
+    `local_comps` (d,) say which node slot and component every local dof is."""
+
+    def __init__(self, node_ids: np.ndarray, local_nodes: np.ndarray, local_comps: np.ndarray, n_vertices: int,
+                 n_dofs: int):
+        m, k = node_ids.shape
+        n_nodes = n_dofs - 2 * n_vertices
+        keys = (node_ids[:, :, None] * n_nodes + node_ids[:, None, :]).ravel()
+        ukeys, inv = np.unique(keys, return_inverse=True)
+        inv = inv.reshape(m, k, k)
+        R, C = ukeys // n_nodes, ukeys % n_nodes
+        size = np.where(np.arange(n_nodes) < n_vertices, 3, 1)
+        first = np.where(np.arange(n_nodes) < n_vertices, 3 * np.arange(n_nodes), n_vertices * 2 + np.arange(n_nodes))
+        sC, sR = size[C], size[R]
+        G = np.cumsum(sC) - sC  # exclusive prefix of column dofs over all pairs
+        row_start = np.searchsorted(R, np.arange(n_nodes))  # first pair of every node row
+        row_end = np.searchsorted(R, np.arange(n_nodes), side="right")
+        has = row_end > row_start
+        row_len = np.zeros(n_nodes, dtype=np.int64)
+        last = np.maximum(row_end - 1, 0)
+        row_len[has] = (G[last] + sC[last] - G[np.minimum(row_start, len(G) - 1)])[has]
+        colprefix = G - G[np.minimum(row_start, len(G) - 1)][R]
+        node_of_dof = np.concatenate([np.repeat(np.arange(n_vertices), 3), np.arange(n_vertices, n_nodes)])
+        indptr = np.concatenate([[0], np.cumsum(row_len[node_of_dof])]).astype(np.int64)
+        nnz = int(indptr[-1])
+        indices = np.empty(nnz, dtype=np.int64)
+        for a in range(3):
+            for b in range(3):
+                ok = (sR > a) & (sC > b)
+                pos = indptr[first[R[ok]] + a] + colprefix[ok] + b
+                indices[pos] = first[C[ok]] + b
+        gdofs = first[node_ids[:, local_nodes]] + local_comps  # (m, d)
+        pair = inv[:, local_nodes[:, None], local_nodes[None, :]]  # (m, d, d)
+        itype = np.int32 if nnz < 2**31 - 1 else np.int64
+        self.positions = (indptr[gdofs][:, :, None] + colprefix[pair] + local_comps[None, None, :]).astype(itype)
+        self.indptr, self.indices, self.nnz, self.n_dofs = indptr, indices, nnz, n_dofs
+        self._ukeys, self._n_nodes, self._first, self._colprefix = ukeys, n_nodes, first, colprefix
+        self.dofs = gdofs
+
+    def sub_positions(self, node_ids: np.ndarray, local_nodes: np.ndarray, local_comps: np.ndarray) -> np.ndarray:
+        """(k, p, p) data positions of smaller elements whose (k, q) nodes all lie in one element
+        of this pattern (so every node pair is in it), local dofs as in the constructor."""
+        keys = node_ids[:, local_nodes, None] * self._n_nodes + node_ids[:, None, local_nodes]
+        pair = np.searchsorted(self._ukeys, keys)
+        if np.any(self._ukeys[np.minimum(pair, len(self._ukeys) - 1)] != keys):
+            raise ValueError("ScatterPattern.sub_positions: a node pair outside the pattern")
+        gdofs = self._first[node_ids[:, local_nodes]] + local_comps
+        return (self.indptr[gdofs][:, :, None] + self._colprefix[pair] + local_comps[None, None, :]).astype(
+            self.positions.dtype)
+
+    def assemble(self, Ke: np.ndarray, extra: tuple | None = None) -> sp.csr_matrix:
+        """CSR sum of (m, d, d) element matrices, plus `extra` = (matrices, `sub_positions`) when
+        given (summed in a fixed order: deterministic)."""
+        data = np.bincount(self.positions.ravel(), weights=Ke.ravel(), minlength=self.nnz)
+        if extra is not None:
+            data += np.bincount(extra[1].ravel(), weights=extra[0].ravel(), minlength=self.nnz)
+        return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n_dofs, self.n_dofs))
+
+
+def assemble(n_dofs: int, Ke: np.ndarray, dofs: np.ndarray) -> sp.csr_matrix:
+    """Sum element matrices (k, d, d) at dof indices (k, d) into an (n_dofs, n_dofs) CSR matrix
+    (COO → CSR, duplicates summed in scipy's fixed order; pipeline.sim.fem.assemble)."""
+    d = dofs.shape[1]
+    rows = np.repeat(dofs, d, axis=1).ravel()
+    cols = np.tile(dofs, (1, d)).ravel()
+    return sp.coo_matrix((Ke.ravel(), (rows, cols)), shape=(n_dofs, n_dofs)).tocsr()
+
+
+def project_psd(H: np.ndarray) -> np.ndarray:
+    """(k, d, d) symmetric matrices with their negative eigenvalues set to zero (batched eigh)."""
+    w, V = np.linalg.eigh(0.5 * (H + np.transpose(H, (0, 2, 1))))
+    if np.all(w >= 0.0):
+        return H
+    return (V * np.maximum(w, 0.0)[:, None, :]) @ np.transpose(V, (0, 2, 1))
+
+
+class ShellEnergy:
+    """Elastic energy of one sheet topology. Dofs q = [x.ravel() (3n: x0,y0,z0,x1,...), edge dofs (e,)].
+
+    rest: (n, 2) m rest positions; tris: (m, 3) int64 counter-clockwise in rest space; D: (m, 3, 3)
+    (or (3, 3)) Pa plane-stress law mapping [E11, E22, 2E12] to [S11, S22, S12] in the sheet frame
+    (orthotropy and formation factor included); thickness: m, scalar or (m,);
+    clamped_edges: (e,) bool boundary edges whose director is held at `clamp_directors` (e, 3)
+    (world-fixed; default +z, the rest normal of the flat sheet lifted to z = 0), or None.
+    """
+
+    def __init__(self, rest, tris, D, thickness, clamped_edges=None, clamp_directors=None):
+        rest = np.asarray(rest, dtype=np.float64)
+        tris = np.asarray(tris, dtype=np.int64)
+        m, n = len(tris), len(rest)
+        D = np.broadcast_to(np.asarray(D, dtype=np.float64), (m, 3, 3))
+        t = np.broadcast_to(np.asarray(thickness, dtype=np.float64), (m,))
+        self.rest, self.tris, self.D, self.thickness = rest, tris, D, t
+        self.topology: ShellTopology = shell_topology(tris, n)
+        e = self.topology.n_edges
+        self.n_vertices, self.n_edges = n, e
+        self.n_dofs = 3 * n + e
+        self.grad, area = shape_gradients(rest, tris)
+        if np.any(area <= 0.0):
+            raise ValueError(f"ShellEnergy: {int(np.sum(area <= 0))} triangle(s) with non-positive rest area "
+                             "(expected counter-clockwise triangles)")
+        self.area = area
+        if clamped_edges is None:
+            clamped = np.zeros(e, dtype=bool)
+        else:
+            clamped = np.asarray(clamped_edges, dtype=bool)
+            if clamped.shape != (e,):
+                raise ValueError(f"ShellEnergy: clamped_edges has shape {clamped.shape}, expected ({e},)")
+            if np.any(clamped & ~self.topology.boundary):
+                raise ValueError("ShellEnergy: only boundary edges can be clamped")
+        self.clamped = clamped
+        if clamp_directors is None:
+            directors = np.zeros((e, 3))
+            directors[:, 2] = 1.0
+        else:
+            directors = np.broadcast_to(np.asarray(clamp_directors, dtype=np.float64), (e, 3))
+        self.directors = directors
+        self.M = bending.curvature_matrix(self.grad)  # κ = M II
+        self.Db = (t**3 / 12.0)[:, None, None] * D
+        self.Q = area[:, None, None] * np.transpose(self.M, (0, 2, 1)) @ self.Db @ self.M
+        self.dofs = bending.local_dofs(tris, self.topology)
+        self._pattern: ScatterPattern | None = None
+        self._edge_pos: np.ndarray | None = None
+
+    # -- dofs ----------------------------------------------------------------------------------------
+    @property
+    def clamped_edge_dofs(self) -> np.ndarray:
+        """(k,) int64 dof indices of the clamped edges' φ (not in the energy: fix them)."""
+        return 3 * self.n_vertices + np.flatnonzero(self.clamped)
+
+    def split(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x (n, 3), φ (e,)) views of q."""
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.n_dofs,):
+            raise ValueError(f"ShellEnergy: q has shape {q.shape}, expected ({self.n_dofs},)")
+        return q[:3 * self.n_vertices].reshape(self.n_vertices, 3), q[3 * self.n_vertices:]
+
+    def initial_dofs(self, x: np.ndarray, relax: bool = True) -> np.ndarray:
+        """q for (n, 3) positions x: edge dofs 0 (exact for a flat sheet), then, with `relax`, the
+        edge dofs that minimize the bending energy at fixed x (Newton on φ)."""
+        x = np.asarray(x, dtype=np.float64)
+        q = np.concatenate([x.ravel(), np.zeros(self.n_edges)])
+        return self.relax_edge_dofs(q) if relax else q
+
+    def relax_edge_dofs(self, q: np.ndarray, iterations: int = 20, rtol: float = 1e-10) -> np.ndarray:
+        """q with its free edge dofs at the minimum of the energy at fixed positions (Newton steps
+        on the edge block with the Gauss–Newton Hessian, halving while the energy rises)."""
+        q = np.array(q, dtype=np.float64)
+        k = 3 * self.n_vertices
+        free = np.ones(self.n_edges, dtype=bool)
+        free[self.clamped] = False
+        idx = k + np.flatnonzero(free)
+        if not len(idx):
+            return q
+        ev = self.evaluate(q, order=2, project="gauss-newton", terms=("bending",))
+        g0 = np.linalg.norm(ev.grad[idx])
+        for _ in range(iterations):
+            g = ev.grad[idx]
+            if not np.linalg.norm(g) > rtol * max(g0, 1e-300):
+                break
+            H = ev.hess[idx][:, idx].tocsc()
+            H = H + sp.identity(len(idx), format="csc") * (1e-12 * abs(H.diagonal()).max() + 1e-300)
+            step = sp.linalg.spsolve(H, -g)
+            tau = 1.0
+            while tau > 1e-6:
+                trial = q.copy()
+                trial[idx] += tau * step
+                et = self.evaluate(trial, order=0, terms=("bending",))
+                if et.value <= ev.value:
+                    break
+                tau *= 0.5
+            q = trial
+            ev = self.evaluate(q, order=2, project="gauss-newton", terms=("bending",))
+        return q
+
+    # -- energy --------------------------------------------------------------------------------------
+    def pattern(self) -> ScatterPattern:
+        """The cached scatter pattern of the element Hessians (built on first use)."""
+        if self._pattern is None:
+            top = self.topology
+            across = np.where(top.opposite >= 0, top.opposite, self.tris)
+            nodes = np.concatenate([self.tris, across, self.n_vertices + top.face_edges], axis=1)  # (m, 9)
+            local_nodes = np.concatenate([np.repeat(np.arange(6), 3), np.arange(6, 9)])
+            local_comps = np.concatenate([np.tile(np.arange(3), 6), np.zeros(3, np.int64)])
+            self._pattern = ScatterPattern(nodes, local_nodes, local_comps, self.n_vertices, self.n_dofs)
+        return self._pattern
+
+    def _edge_positions(self) -> np.ndarray:
+        """(e, 12, 12) data positions of the edge stencils' ψ Hessians (cached with the pattern)."""
+        if self._edge_pos is None:
+            local_nodes = np.repeat(np.arange(4), 3)
+            local_comps = np.tile(np.arange(3), 4)
+            self._edge_pos = self.pattern().sub_positions(bending.edge_stencil(self.topology), local_nodes, local_comps)
+        return self._edge_pos
+
+    def element_terms(self, q: np.ndarray, order: int = 2, project: bool | str = True,
+                      terms: tuple = TERMS):
+        """Per face: membrane energy (m,), bending energy (m,), gradient (m, 21) over `self.dofs`
+        and the Hessian as (face part (m, 21, 21) over `self.dofs`, edge part (e, 12, 12) over the
+        edge stencils `bending.edge_stencil` or None) (None above `order`); see `evaluate` for
+        `project`, `terms`."""
+        x, phi = self.split(q)
+        unknown = set(terms) - set(TERMS)
+        if unknown:
+            raise ValueError(f"ShellEnergy: unknown term(s) {sorted(unknown)}, expected some of {TERMS}")
+        Em, gm, Hm = membrane_terms(x, self.tris, self.grad, self.area, self.thickness, self.D, order)
+        if "membrane" not in terms:
+            Em, gm, Hm = 0.0 * Em, None if gm is None else 0.0 * gm, None if Hm is None else 0.0 * Hm
+        sff = bending.FaceSFF(x, phi, self.tris, self.topology, self.clamped, self.directors, order)
+        Q = self.Q if "bending" in terms else 0.0 * self.Q
+        II = sff.II
+        w = np.einsum("mij,mj->mi", Q, II)  # ∂E_b/∂II
+        Eb = 0.5 * np.einsum("mi,mi->m", II, w)
+        if order < 1:
+            return Em, Eb, None, None
+        g = np.einsum("mi,mij->mj", w, sff.gradient())
+        g[:, :9] += gm
+        if order < 2:
+            return Em, Eb, g, None
+        mode = _projection(project)
+        K = np.transpose(sff.L, (0, 2, 1)) @ Q @ sff.L  # (m, 6, 6): ∇IIᵀ Q ∇II = Uᵀ K U (Gauss–Newton, PSD)
+        if mode != "gauss-newton":
+            K += sff.rank_coefficients(w)
+        H = np.transpose(sff.U, (0, 2, 1)) @ (K @ sff.U)
+        He = None
+        if mode == "gauss-newton":
+            Hm = project_psd(Hm)
+        else:
+            Hm = Hm + sff.altitude_part(w)
+            b = sff.angle_weights(w)
+            if mode == "eigen":
+                H += sff.angle_part_embedded(b)
+            else:  # once per edge: Σ over its faces of b, times the edge's ψ Hessian
+                be = np.bincount(self.topology.face_edges.ravel(), weights=b.ravel(), minlength=self.n_edges)
+                He = be[:, None, None] * sff.psi_hessian
+        H[:, :9, :9] += Hm
+        if mode == "eigen":
+            H = project_psd(H)
+        return Em, Eb, g, (H, He)
+
+    def evaluate(self, q, order: int = 2, project: bool | str = True, terms: tuple = TERMS) -> Evaluation:
+        """Energy (J) at q, with its gradient (order ≥ 1) and sparse Hessian (order 2). project:
+        False (exact Hessian), True or "gauss-newton" (Gauss–Newton bending, clamped membrane),
+        "eigen" (per-face eigenvalue clamping of the whole element);
+        terms: the energies included, a subset of ("membrane", "bending") (an excluded one counts 0)."""
+        Em, Eb, g, H = self.element_terms(q, order, project, terms)
+        parts = {"membrane": float(np.sum(Em)), "bending": float(np.sum(Eb))}
+        grad = None
+        if g is not None:
+            grad = np.bincount(self.dofs.ravel(), weights=g.ravel(), minlength=self.n_dofs)
+        hess = None
+        if H is not None:
+            pattern = self.pattern()
+            hess = pattern.assemble(H[0], None if H[1] is None else (H[1], self._edge_positions()))
+        return Evaluation(value=parts["membrane"] + parts["bending"], parts=parts, grad=grad, hess=hess)
+
+    # -- stress and moment ---------------------------------------------------------------------------
+    def membrane_stress(self, x: np.ndarray) -> np.ndarray:
+        """(m, 3) second Piola–Kirchhoff stress [S11, S22, S12], Pa, in the rest (sheet) frame."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_vertices, 3)
+        return second_piola(green_strain(deformation_gradient(x, self.tris, self.grad)), self.D)
+
+    def curvature(self, q: np.ndarray) -> np.ndarray:
+        """(m, 3) κ = [K11, K22, 2 K12], 1/m, the rest-frame curvature (K = +∇∇w for a deflection w
+        along the counter-clockwise normal of a flat sheet)."""
+        x, phi = self.split(q)
+        sff = bending.FaceSFF(x, phi, self.tris, self.topology, self.clamped, self.directors, 0)
+        return np.einsum("mij,mj->mi", self.M, sff.II)
+
+    def bending_moment(self, q: np.ndarray) -> np.ndarray:
+        """(m, 3) moment per unit length D_b κ, N·m/m, Voigt [M11, M22, M12]."""
+        return np.einsum("mij,mj->mi", self.Db, self.curvature(q))
+
+    def carry_edge_dofs(self, old_topology: ShellTopology, old_theta: np.ndarray,
+                        shift: np.ndarray | None = None) -> np.ndarray:
+        """Edge dofs for this topology from another's (`topology.carry_edge_dofs`)."""
+        return carry_edge_dofs(old_topology, old_theta, self.topology, shift)
+
+
+def _projection(project) -> str:
+    if project is False or project is None:
+        return "none"
+    if project is True:
+        return "gauss-newton"
+    if project in PROJECTIONS:
+        return project
+    raise ValueError(f"ShellEnergy.evaluate: project={project!r}, expected True, False or one of {PROJECTIONS}")

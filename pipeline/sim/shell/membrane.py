@@ -1,0 +1,67 @@
+"""St. Venant–Kirchhoff constant-strain-triangle membrane of the shell: energy, exact gradient and
+Hessian per face, and the second Piola–Kirchhoff stress, vectorized over faces.
+
+Per face (rest shape gradients g_i of pipeline.sim.fem.shape_gradients, Σ g_i = 0):
+    F = Σ_i x_i g_iᵀ = [x1 − x0, x2 − x0] Dm⁻¹          (3, 2) deformation gradient
+    E = ½ (FᵀF − I),  ε = [E11, E22, 2 E12]            Green strain, Voigt (engineering shear)
+    S = D ε = [S11, S22, S12]                           second Piola–Kirchhoff stress, Pa
+    W = A t ½ εᵀ D ε                                    J
+    ∂W/∂x_i = A t F S g_i
+    ∂²W/∂x_i∂x_j = A t ([Bᵀ D B]_ij + (g_iᵀ S g_j) I₃)  (material + geometric stiffness)
+with B (3, 9) = ∂ε/∂x. At F = [I; 0] the in-plane block of the Hessian is the linear CST stiffness
+BᵀDB t A (pipeline.sim.fem.cst_stiffness) exactly; W is invariant under rigid motions of x.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def deformation_gradient(x: np.ndarray, tris: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """(m, 3, 2) F of (n, 3) positions, (m, 3) triangles and (m, 3, 2) rest shape gradients (1/m)."""
+    return np.einsum("mic,mia->mca", x[tris], grad)
+
+
+def green_strain(F: np.ndarray) -> np.ndarray:
+    """(m, 3) Voigt Green strain [E11, E22, 2 E12] of (m, 3, 2) deformation gradients."""
+    C = np.einsum("mca,mcb->mab", F, F)
+    return np.stack([0.5 * (C[:, 0, 0] - 1.0), 0.5 * (C[:, 1, 1] - 1.0), C[:, 0, 1]], axis=1)
+
+
+def second_piola(strain: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """(m, 3) S = D ε, Pa, Voigt [S11, S22, S12], for (m, 3) strains and (m, 3, 3) D (Pa)."""
+    return np.einsum("mij,mj->mi", D, strain)
+
+
+def membrane_terms(x: np.ndarray, tris: np.ndarray, grad: np.ndarray, area: np.ndarray, thickness: np.ndarray,
+                   D: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Membrane energy per face (m,) J, its gradient (m, 9) J/m over the face's corner positions
+    (x0, y0, z0, x1, ...), and its Hessian (m, 9, 9) J/m² (None above `order`).
+
+    x: (n, 3) m; tris: (m, 3); grad: (m, 3, 2) rest shape gradients 1/m; area: (m,) rest areas m²;
+    thickness: (m,) m; D: (m, 3, 3) Pa plane-stress law in the sheet frame."""
+    F = deformation_gradient(x, tris, grad)
+    eps = green_strain(F)
+    S = second_piola(eps, D)
+    w = area * thickness
+    energy = 0.5 * w * np.einsum("mi,mi->m", eps, S)
+    if order < 1:
+        return energy, None, None
+    Smat = np.empty((len(tris), 2, 2))
+    Smat[:, 0, 0], Smat[:, 1, 1], Smat[:, 0, 1], Smat[:, 1, 0] = S[:, 0], S[:, 1], S[:, 2], S[:, 2]
+    # ∂W/∂x_i = A t F S g_i
+    FS = np.einsum("mca,mab->mcb", F, Smat)
+    g = np.einsum("mcb,mib->mic", FS, grad).reshape(len(tris), 9) * w[:, None]
+    if order < 2:
+        return energy, g, None
+    f0, f1 = F[:, :, 0], F[:, :, 1]  # (m, 3)
+    g0, g1 = grad[:, :, 0], grad[:, :, 1]  # (m, 3)
+    B = np.empty((len(tris), 3, 3, 3))  # strain, corner, component
+    B[:, 0] = g0[:, :, None] * f0[:, None, :]
+    B[:, 1] = g1[:, :, None] * f1[:, None, :]
+    B[:, 2] = g1[:, :, None] * f0[:, None, :] + g0[:, :, None] * f1[:, None, :]
+    B = B.reshape(len(tris), 3, 9)
+    H = np.transpose(B, (0, 2, 1)) @ (D @ B)
+    geo = np.einsum("mia,mab,mjb->mij", grad, Smat, grad)  # (m, 3, 3) g_iᵀ S g_j
+    H = H.reshape(len(tris), 3, 3, 3, 3)
+    H += geo[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]
+    return energy, g, H.reshape(len(tris), 9, 9) * w[:, None, None]

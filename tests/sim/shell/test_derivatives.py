@@ -1,0 +1,143 @@
+"""The analytic gradient and Hessian against central finite differences of the energy (and of the
+analytic gradient), for the membrane, the bending and the total, at random non-flat states with
+free boundary edges and clamped edges; the projected Hessians are PSD; evaluation is deterministic."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.sim.shell.energy import ShellEnergy
+from tests.sim.shell.cases import E, NU, mesh_of
+from pipeline.sim.fem import plane_stress_matrix
+
+FD_STEP = 1e-7  # m and rad: central differences, truncation ~1e-14 relative, round-off ~1e-9
+FD_RTOL = 1e-6  # max |analytic − FD| / max |analytic|
+
+
+def random_state(energy: ShellEnergy, rng: np.random.Generator, bend: float = 1.0) -> np.ndarray:
+    """A non-flat, stretched and sheared state with random edge dofs (up to ~0.3 rad)."""
+    r = energy.rest
+    x = np.column_stack([r @ np.array([[1.02, 0.01], [-0.02, 0.99]]).T,
+                         bend * (3.0 * r[:, 0] ** 2 - 2.0 * r[:, 0] * r[:, 1])])
+    x += rng.normal(scale=2e-4, size=x.shape)
+    return np.concatenate([x.ravel(), rng.normal(scale=0.1, size=energy.n_edges)])
+
+
+def small_energy(clamp: bool, tilted_director: bool = False) -> ShellEnergy:
+    mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
+    D = plane_stress_matrix(E, NU) * np.random.default_rng(1).uniform(0.8, 1.2, size=(len(mesh.tris), 1, 1))
+    plain = ShellEnergy(mesh.rest, mesh.tris, D, 1e-3)
+    if not clamp:
+        return plain
+    clamped = plain.topology.boundary_edges_where(mesh.rest, lambda p: p[:, 0] < 1e-9)
+    directors = None
+    if tilted_director:
+        directors = np.tile([0.2, -0.1, 1.0], (plain.n_edges, 1))
+    return ShellEnergy(mesh.rest, mesh.tris, D, np.linspace(0.8e-3, 1.2e-3, len(mesh.tris)), clamped_edges=clamped,
+                       clamp_directors=directors)
+
+
+def fd_gradient(energy, q, terms):
+    g = np.zeros_like(q)
+    for i in range(len(q)):
+        qp, qm = q.copy(), q.copy()
+        qp[i] += FD_STEP
+        qm[i] -= FD_STEP
+        g[i] = (energy.evaluate(qp, 0, terms=terms).value - energy.evaluate(qm, 0, terms=terms).value) / (2 * FD_STEP)
+    return g
+
+
+def fd_hessian(energy, q, terms):
+    H = np.zeros((len(q), len(q)))
+    for i in range(len(q)):
+        qp, qm = q.copy(), q.copy()
+        qp[i] += FD_STEP
+        qm[i] -= FD_STEP
+        H[:, i] = (energy.evaluate(qp, 1, terms=terms).grad - energy.evaluate(qm, 1, terms=terms).grad) / (2 * FD_STEP)
+    return H
+
+
+def relative_error(a, b):
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+CASES = [("membrane",), ("bending",), ("membrane", "bending")]
+
+
+@pytest.mark.parametrize("clamp, tilted", [(False, False), (True, False), (True, True)])
+@pytest.mark.parametrize("terms", CASES)
+def test_gradient_and_hessian_match_finite_differences(terms, clamp, tilted):
+    energy = small_energy(clamp, tilted)
+    rng = np.random.default_rng(7)
+    q = random_state(energy, rng)
+    ev = energy.evaluate(q, 2, project=False, terms=terms)
+    assert ev.value > 0.0
+    assert relative_error(fd_gradient(energy, q, terms), ev.grad) < FD_RTOL
+    H = ev.hess.toarray()
+    assert relative_error(fd_hessian(energy, q, terms), H) < FD_RTOL
+    assert np.abs(H - H.T).max() <= 1e-12 * np.abs(H).max()
+
+
+def test_bending_blocks_match_finite_differences_on_their_own_scale():
+    energy = small_energy(True)
+    q = random_state(energy, np.random.default_rng(3))
+    H = energy.evaluate(q, 2, project=False, terms=("bending",)).hess.toarray()
+    Hfd = fd_hessian(energy, q, ("bending",))
+    k = 3 * energy.n_vertices
+    for block in (np.s_[:k, :k], np.s_[:k, k:], np.s_[k:, k:]):
+        assert relative_error(Hfd[block], H[block]) < FD_RTOL
+
+
+def test_clamped_edge_dofs_do_not_enter_the_energy():
+    energy = small_energy(True)
+    q = random_state(energy, np.random.default_rng(5))
+    ev = energy.evaluate(q, 2, project=False)
+    dofs = energy.clamped_edge_dofs
+    assert len(dofs) == 2  # the x = 0 side of the 3 × 2 cell mesh
+    assert np.all(ev.grad[dofs] == 0.0) and abs(ev.hess[dofs]).sum() == 0.0
+    q2 = q.copy()
+    q2[dofs] += 0.3
+    assert energy.evaluate(q2, 0).value == ev.value
+
+
+@pytest.mark.parametrize("project", [True, "eigen", "gauss-newton"])
+def test_projected_hessian_is_positive_semidefinite(project):
+    energy = small_energy(True)
+    q = random_state(energy, np.random.default_rng(11), bend=20.0)
+    q[:3 * energy.n_vertices] *= 0.9  # compressed: the membrane's geometric stiffness is negative
+    exact = np.linalg.eigvalsh(energy.evaluate(q, 2, project=False).hess.toarray())
+    H = energy.evaluate(q, 2, project=project).hess.toarray()
+    w = np.linalg.eigvalsh(H)
+    assert exact.min() < -1e-6 * exact.max()  # the state is indefinite: projection has work to do
+    assert w.min() >= -1e-10 * w.max()
+
+
+def test_projection_keeps_the_hessian_at_the_stress_free_flat_state():
+    energy = small_energy(True)
+    q = energy.initial_dofs(np.column_stack([energy.rest, np.zeros(energy.n_vertices)]))
+    exact = energy.evaluate(q, 2, project=False).hess
+    for project in (True, "gauss-newton"):
+        H = energy.evaluate(q, 2, project=project).hess
+        assert abs(H - exact).max() <= 1e-9 * abs(exact).max()
+
+
+def test_evaluation_is_deterministic():
+    energy = small_energy(True)
+    q = random_state(energy, np.random.default_rng(2))
+    a = energy.evaluate(q, 2, project=True)
+    b = energy.evaluate(q, 2, project=True)
+    c = small_energy(True).evaluate(q, 2, project=True)
+    for other in (b, c):
+        assert other.value == a.value
+        assert other.grad.tobytes() == a.grad.tobytes()
+        assert other.hess.data.tobytes() == a.hess.data.tobytes()
+        assert np.array_equal(other.hess.indices, a.hess.indices)
+
+
+def test_unknown_projection_or_term_is_an_error():
+    energy = small_energy(False)
+    q = random_state(energy, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="project"):
+        energy.evaluate(q, 2, project="newton")
+    with pytest.raises(ValueError, match="unknown term"):
+        energy.evaluate(q, 0, terms=("shear",))
