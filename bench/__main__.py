@@ -3,7 +3,8 @@
 Simulation: per-step time (solve, stress + separation tensor, fracture + remesh, write) on sheets of
 the paper's sizes (Table 1: 64 … 576 triangles) beside the paper's reported times, and on larger
 sheets; every step breaks a node (τ is set just above zero) so remeshing is always measured.
-Texture and render: the hooks of those stages, when present. Each figure is the median over
+The shell mechanics: per frame of scenes/drape.toml (bench/shell.py). Texture and render: the hooks
+of those stages, when present. Each figure is the median over
 repeated runs, with its spread (min–max). QUICK=1 (or --quick) runs a reduced set.
 """
 from __future__ import annotations
@@ -208,6 +209,10 @@ def markdown(results: dict) -> str:
     if alone:
         lines += ["", "Remeshing alone, per break (10 successive breaks, warm caches): " + ", ".join(
             f"{r['nodes']} nodes {1e3 * r['median']:.2f} ms ({1e3 * r['min']:.2f}–{1e3 * r['max']:.2f})" for r in alone)]
+    if results.get("shell"):
+        from .shell import markdown_rows
+
+        lines += markdown_rows(results["shell"])
     tex = results.get("texture")
     if tex:
         lines += ["", "## Texture", "",
@@ -262,6 +267,12 @@ def main(argv: list[str] | None = None) -> int:
         results["simulation"]["growth_exponent_large"] = growth_exponent(big)
         results["simulation"]["remesh_alone"] = [time_remesh(res) for res in (45, 142, 447, 707)]
         results["simulation"]["growth_exponent"] = growth_exponent(rows)
+    from .shell import bench_shell_frames
+
+    results["shell"] = [bench_shell_frames(res, frames=2 if quick else 3) for res in ((27,) if quick else (27, 84))]
+    for r in results["shell"]:
+        print(f"shell: {r['triangles']} triangles: {r['total']:.3f} s/frame, {r['iterations']:.0f} Newton iterations",
+              flush=True)
     default_out = args.out / "default"
     results["texture"] = bench_texture(default_out, repeats=2 if quick else 5)
     print(f"texture: {results['texture']['turbulence_mtexel_per_s']:.1f} Mtexel/s, "

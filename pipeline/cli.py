@@ -1,4 +1,4 @@
-"""Command line of the pipeline stages: `python -m pipeline {simulate,texture,steps,digest,keys} ...`.
+"""Command line of the pipeline stages: `python -m pipeline {simulate,texture,plot,steps,digest,keys} ...`.
 
 Errors reach the user as one line on stderr and exit code 2 (bad input) or 1 (failure)."""
 from __future__ import annotations
@@ -30,11 +30,19 @@ def _texture(args: argparse.Namespace) -> int:
     return 0
 
 
-def _steps(args: argparse.Namespace) -> int:
-    from pipeline.sim.simulate import initial_state
+def _plot(args: argparse.Namespace) -> int:
+    from pipeline.plot import plot
 
     scene = load_scene(args.scene)
-    initial_state(scene)  # validates the scene as `simulate` does (load snapping: SceneError)
+    plot(scene, args.out or default_out(scene.name), log=lambda s: print(s, flush=True))
+    return 0
+
+
+def _steps(args: argparse.Namespace) -> int:
+    from pipeline.sim.stage import mechanics
+
+    scene = load_scene(args.scene)
+    mechanics(scene).initial_state(scene)  # validates the scene as `simulate` does (load snapping: SceneError)
     print(scene.simulation.steps)
     return 0
 
@@ -67,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--step", type=int, required=True, help="step number N (reads sim/step_NNNN.*)")
     s.add_argument("--out", type=Path, help="output folder (default build/<scene name>)")
     s.set_defaults(func=_texture)
+    s = sub.add_parser("plot", help="draw the step records: reaction force against grip displacement, energies")
+    s.add_argument("scene", help="scene TOML file")
+    s.add_argument("--out", type=Path, help="output folder (default build/<scene name>)")
+    s.set_defaults(func=_plot)
     s = sub.add_parser("steps", help="print the scene's number of steps (for the Makefile)")
     s.add_argument("scene")
     s.set_defaults(func=_steps)

@@ -140,8 +140,8 @@ SIMULATION_KEYS = (
         "(air drag of the whole sheet; damps slow swinging)", _non_negative, "≥ 0", shell_only=True),
     Key("damping_stiffness", "float", 0.0, "s", "shell only: Rayleigh stiffness-proportional damping β, a force "
         "−β K v (internal friction; damps fast vibration)", _non_negative, "≥ 0", shell_only=True),
-    Key("newton_tolerance", "float", 1.0e-7, "m", "shell only: Newton stops when its largest position update "
-        "(and edge rotation times the element size) falls below this", lambda v: 0.0 < v <= 1.0,
+    Key("newton_tolerance", "float", 1.0e-6, "m", "shell only: Newton stops when its largest position update "
+        "(and edge rotation times the element size) falls below this (1 µm: 1 % of the paper's thickness)", lambda v: 0.0 < v <= 1.0,
         "0 < newton_tolerance ≤ 1", shell_only=True),
     Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations per substep (the log and the step "
         "record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",

@@ -1,0 +1,44 @@
+"""The shell mechanics in `make bench`: per frame (one step) of scenes/drape.toml (a sheet falling
+from flat and swinging, implicit Euler) at a given mesh size, the Newton iterations,
+factorizations and the seconds in assembly (energy, gradient, Hessian), linear solves and the line
+search. The first frame (the sheet leaving rest) is excluded; the figures are the median frame."""
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+from pipeline.scene import load_scene
+from pipeline.sim.stage import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
+    scene = load_scene(ROOT / "scenes" / "drape.toml").replace(
+        {"sheet": {"resolution": resolution}, "simulation": {"steps": frames + 1}}, name=f"bench_shell_r{resolution}")
+    rows, n, m = [], 0, 0
+    for s in simulate(scene):
+        n, m = s.state.mesh.n_nodes, s.state.mesh.n_tris
+        if s.index < 2:
+            continue
+        sec = s.seconds
+        rows.append({"iterations": sum(x["iterations"] for x in s.report.newton),
+                     "factorizations": sec["factorizations"], "assembly": sec["newton_assembly"],
+                     "solve": sec["newton_solve"], "line_search": sec["newton_line_search"],
+                     "total": sec["newton"] + sec["tensor"] + sec["remesh"] + sec["arrays"],
+                     "converged": all(x["converged"] for x in s.report.newton)})
+    med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "factorizations", "assembly",
+                                                                "solve", "line_search", "total")}
+    return {"resolution": resolution, "nodes": n, "triangles": m, "substeps": scene.simulation.substeps,
+            "frames": len(rows), "all_converged": all(r["converged"] for r in rows), **med}
+
+
+def markdown_rows(rows: list[dict]) -> list[str]:
+    lines = ["", "## Shell mechanics, per frame (scenes/drape.toml, implicit Euler; median frame)", "",
+             "| triangles | substeps | Newton iterations | factorizations | assembly s | solve s | line search s | frame s |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['triangles']} | {r['substeps']} | {r['iterations']:.0f} | {r['factorizations']:.0f} | "
+                     f"{r['assembly']:.3f} | {r['solve']:.3f} | {r['line_search']:.3f} | {r['total']:.3f}"
+                     + ("" if r["all_converged"] else " (not all substeps converged)") + " |")
+    return lines

@@ -1,0 +1,298 @@
+"""The shell mechanics (`[simulation] mechanics = "shell"`): a geometrically nonlinear thin shell in
+3D and in time, the peer of the paper's mechanics (pipeline.sim.simulate) behind the stage's step
+interface (`initial_state`, `initial_report`, `step`, `published_problem`).
+
+Material space is the paper's: the rest mesh (`mesh.rest`, with `mesh.pos` kept equal to it, so
+the remesher cuts in rest space), node splitting, fibres, formation, the fracture criterion and
+the crack records. Each vertex adds a 3D position x and velocity v, carried through every split
+(new vertices interpolate their parents'), and each edge a director dof φ (pipeline.sim.shell.
+energy), carried by vertex pair.
+
+A step k is one frame: with `integrator = "implicit_euler"` `substeps` implicit Euler substeps of
+time_step / substeps seconds, each a Newton solve of the incremental potential (pipeline.sim.shell.
+newton); with `"static"` `substeps` equilibrium solves (continuation) under the loads moving
+linearly from step k − 1's to step k's. Loads: fixed nodes stay at their rest position (lifted to
+z = 0), a grip's nodes at rest + its offset (its displacements summed, or its path), forces (vec3)
+times their load curve, and gravity ρ t g on the lumped rest area of every node. After the frame
+the paper's criterion runs on the membrane stress (second Piola–Kirchhoff, rest frame): the
+separation tensor of eq. 3–8 from its tension/compression split, the breaking node(s) and their
+direction in rest space, then the same remesher.
+
+Torn pieces without an anchor fall and swing (implicit Euler). With `"static"` such pieces would
+have no equilibrium: they are held where they are (all their dofs prescribed) and the log says so.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from pipeline.errors import StageError
+from pipeline.scene import Scene
+from pipeline.sim.anchors import cut_sheet, lumped_areas, resolve_loads
+from pipeline.sim.fem import elasticity_matrix, shape_gradients
+from pipeline.sim.formation import element_factor, make_formation
+from pipeline.sim.fracture import nodal_forces, principal_max, separation_tensor, split_stress, symmetric_eigen
+from pipeline.sim.loads import curve_scales, grip_offsets
+from pipeline.sim.material import orthotropic_law
+from pipeline.sim.mesh import Mesh, components, frozen
+from pipeline.sim.remesh import Breaking
+from pipeline.sim.sanity import sheet_problem
+from pipeline.sim.shell.energy import ShellEnergy
+from pipeline.sim.shell.newton import Factorizer, Inertia, _objective, minimize
+from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, nodal_average
+
+# A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
+RUNAWAY_DIAGONALS = 1.0e3
+
+
+@dataclass(frozen=True, eq=False)
+class ShellState:
+    """Everything the next shell step needs. x, v: (n, 3) m, m/s; phi: (e,) edge dofs of `energy`'s
+    topology; fixed: (n,) bool; fixed_load, grip: (n,) int64 entry of [[loads.fixed]] /
+    [[loads.grip]] (−1: none); force_nodes (k,), forces (k, 3) N, force_load (k,) as in
+    pipeline.sim.anchors.LoadNodes."""
+
+    mesh: Mesh
+    x: np.ndarray
+    v: np.ndarray
+    phi: np.ndarray
+    energy: ShellEnergy
+    fixed: np.ndarray
+    fixed_load: np.ndarray
+    grip: np.ndarray
+    force_nodes: np.ndarray
+    forces: np.ndarray
+    force_load: np.ndarray
+    cracks: tuple = ()
+    factorizer: Factorizer | None = None
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.x
+
+    @property
+    def anchored(self) -> np.ndarray:
+        return self.fixed | (self.grip >= 0)
+
+
+def face_laws(scene: Scene, mesh: Mesh) -> np.ndarray:
+    """(m, 3, 3) plane-stress law per face (Pa): the material's (orthotropic) D times the face's
+    formation factor."""
+    mat = scene.material
+    D = elasticity_matrix(mat.youngs_modulus, mat.poisson_ratio, orthotropic_law(mat))
+    formation = make_formation(scene.simulation.seed, mat.formation_amplitude, mat.formation_length)
+    factor = element_factor(formation, mesh.rest, mesh.tris)
+    laws = np.broadcast_to(D, (mesh.n_tris, 3, 3))
+    return laws * factor[:, None, None] if factor is not None else np.array(laws)
+
+
+def make_energy(scene: Scene, mesh: Mesh) -> ShellEnergy:
+    return ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness)
+
+
+def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> ShellState:
+    """The flat, resting sheet at z = 0 with its pre-cut slits and snapped loads (SceneError for loads
+    that cannot be applied; a shell needs no anchor)."""
+    problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
+    if problem:
+        raise scene.error("[sheet]", problem)
+    mesh, cracks = cut_sheet(scene, initial_mesh(scene))
+    ln = resolve_loads(scene, mesh, log, min_anchors=0)
+    n = mesh.n_nodes
+    x = np.column_stack([mesh.rest, np.zeros(n)])
+    energy = make_energy(scene, mesh)
+    grip = ln.grip if ln.grip is not None else np.full(n, -1, dtype=np.int64)
+    return ShellState(mesh=mesh, x=frozen(x), v=frozen(np.zeros((n, 3))), phi=frozen(np.zeros(energy.n_edges)),
+                      energy=energy, fixed=ln.fixed, fixed_load=ln.fixed_load, grip=grip,
+                      force_nodes=ln.force_nodes, forces=ln.forces, force_load=ln.force_load, cracks=cracks,
+                      factorizer=Factorizer())
+
+
+def initial_report(state: ShellState) -> StepReport:
+    zero = np.zeros(state.mesh.n_nodes)
+    return StepReport(step=0, zeta_max=zero, sigma_max=zero)
+
+
+def published_problem(state: ShellState, report: StepReport) -> str | None:
+    """Why the step must not be written: non-finite positions, velocities or criterion values, or a
+    sheet that left RUNAWAY_DIAGONALS sheet diagonals around its rest rectangle."""
+    for what, a in (("positions", state.x), ("velocities", state.v), ("ζ maxima", report.zeta_max),
+                    ("σ maxima", report.sigma_max)):
+        bad = ~np.isfinite(a)
+        if bad.any():
+            rows = int(bad.reshape(len(a), -1).any(axis=1).sum())
+            return f"non-finite {what} at {rows} node(s) (the shell's solve diverged; lower time_step or raise substeps)"
+    rest = state.mesh.rest
+    lo, hi = rest.min(axis=0), rest.max(axis=0)
+    diag = float(np.hypot(*(hi - lo)))
+    far = np.maximum(np.abs(state.x[:, :2] - np.clip(state.x[:, :2], lo, hi)).max(axis=1), np.abs(state.x[:, 2]))
+    if far.max(initial=0.0) > RUNAWAY_DIAGONALS * diag:
+        return (f"the sheet ran away: a node is {far.max() / diag:.3g} sheet diagonals from its rest rectangle "
+                f"(more than {RUNAWAY_DIAGONALS:g})")
+    return None
+
+
+def _anchor_targets(scene: Scene, state: ShellState, offsets: np.ndarray) -> np.ndarray:
+    """(n, 3) targets of the anchored nodes (rest lifted to z = 0, plus their grip's offset)."""
+    target = np.column_stack([state.mesh.rest, np.zeros(state.mesh.n_nodes)])
+    gripped = state.grip >= 0
+    if gripped.any():
+        target[gripped] += offsets[state.grip[gripped]]
+    return target
+
+
+def _scaled_forces(scene: Scene, state: ShellState, k: int) -> np.ndarray:
+    """(k, 3) the force entries (N) at step k: each times its load curve."""
+    if not len(state.forces):
+        return np.zeros((0, 3))
+    scales = curve_scales(tuple(fp.keys for fp in scene.loads.force), k)
+    return state.forces * scales[state.force_load][:, None]
+
+
+def _applied_forces(scene: Scene, state: ShellState, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) applied forces (N) at step k without gravity, and the gravity forces m g."""
+    n = state.mesh.n_nodes
+    f = np.zeros((n, 3))
+    forces = _scaled_forces(scene, state, k)
+    for c in range(3):
+        f[:, c] = np.bincount(state.force_nodes, weights=forces[:, c], minlength=n)
+    g = mass[:, None] * np.array(scene.simulation.gravity)[None, :]
+    return f, g
+
+
+def _held_nodes(state: ShellState) -> tuple[np.ndarray, int]:
+    """(n,) bool nodes of pieces without any anchored node (static: they have no equilibrium)."""
+    mesh = state.mesh
+    count, label = components(mesh.n_nodes, mesh.tris)
+    anchored_piece = np.zeros(count, dtype=bool)
+    anchored_piece[label[state.anchored]] = True
+    used = np.zeros(count, dtype=bool)
+    used[label[np.unique(mesh.tris)]] = True
+    return ~anchored_piece[label], int((~anchored_piece & used).sum())
+
+
+def _reactions(scene: Scene, state: ShellState, support: np.ndarray, k: int,
+               held: np.ndarray) -> tuple[dict, ...]:
+    """The step record's loads: per [[loads.fixed]] / [[loads.grip]] entry the summed support force
+    (N) on its nodes (held pieces excluded), per [[loads.force]] entry the force applied."""
+    out = []
+    for kind, label, entries in (("fixed", state.fixed_load, scene.loads.fixed), ("grip", state.grip, scene.loads.grip)):
+        for i in range(len(entries)):
+            nodes = (label == i) & ~held
+            if kind == "fixed":
+                nodes &= state.fixed
+            out.append((kind, i, support[nodes].sum(axis=0)))
+    scaled = _scaled_forces(scene, state, k)
+    for i in range(len(scene.loads.force)):
+        out.append(("force", i, scaled[state.force_load == i].sum(axis=0)))
+    return tuple({"kind": kind, "index": i, "reaction": [float(c) for c in r]} for kind, i, r in out)
+
+
+def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
+    """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
+    the step number) when Newton meets a system it cannot solve."""
+    sim, mat = scene.simulation, scene.material
+    t0 = time.perf_counter()
+    mesh, energy = state.mesh, state.energy
+    n = mesh.n_nodes
+    mass = mat.density * mat.thickness * lumped_areas(mesh)
+    f_applied, f_gravity = _applied_forces(scene, state, mass, k)
+    f_total = (f_applied + f_gravity).ravel()
+    static = sim.integrator == "static"
+    held, n_held = _held_nodes(state) if static else (np.zeros(n, dtype=bool), 0)
+    prescribed_nodes = state.anchored | held
+    free = np.ones(energy.n_dofs, dtype=bool)
+    free[:3 * n] = ~np.repeat(prescribed_nodes, 3)
+    free[energy.clamped_edge_dofs] = False
+    before, after = grip_offsets(scene.loads.grip, k - 1), grip_offsets(scene.loads.grip, k)
+    h = sim.time_step / sim.substeps
+    element_size = float(np.sqrt(2.0 * energy.area.mean()))
+    factorizer = state.factorizer or Factorizer()
+    x, v = np.array(state.x), np.array(state.v)
+    q = np.concatenate([x.ravel(), state.phi])
+    newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
+    factorizations = 0
+    for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
+        s = j / sim.substeps
+        target = _anchor_targets(scene, state, before + s * (after - before))
+        q_start = q.copy()
+        inertia = None
+        if not static:
+            K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
+            inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
+                              beta=sim.damping_stiffness, K_start=K_start)
+            guess = (x + h * v).ravel()
+            q[:3 * n] = np.where(free[:3 * n], guess, q[:3 * n])
+        xq = q[:3 * n].reshape(n, 3)
+        pin = state.anchored & ~held
+        xq[pin] = target[pin]
+        result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
+                          element_size, factorizer)
+        q = result.q
+        x_new = q[:3 * n].reshape(n, 3)
+        if not static:
+            v = (x_new - x) / h
+        x = x_new.copy()
+        newton.append({"iterations": result.iterations, "residual": result.residual, "converged": result.converged})
+        factorizations += result.factorizations
+        for key, value in result.seconds.items():
+            timing[key] += value
+    phi = q[3 * n:]
+    t1 = time.perf_counter()
+
+    # Reactions: the force the supports exert on the sheet is ∇Φ at the prescribed nodes (the free
+    # dofs' ∇Φ is 0 at the solution: the supports supply what the prescribed ones lack), which
+    # includes the inertia and damping of the prescribed nodes' own mass in the last substep.
+    ev = energy.evaluate(q, order=0, project=False)
+    _, grad_phi, _ = _objective(energy, q, f_total, inertia, 1)
+    loads = _reactions(scene, state, grad_phi[:3 * n].reshape(n, 3), k, held)
+    kinetic = 0.5 * float(np.sum(mass[:, None] * v * v))
+    x0 = np.column_stack([mesh.rest, np.zeros(n)])
+    gravity_potential = -float(np.sum(f_gravity * (x - x0)))
+    energies = {"membrane": ev.parts["membrane"], "bending": ev.parts["bending"], "kinetic": kinetic,
+                "gravity": gravity_potential}
+
+    # The paper's criterion on the membrane stress, in rest space.
+    S = energy.membrane_stress(x)
+    sigma = np.empty((len(S), 2, 2))
+    sigma[:, 0, 0], sigma[:, 1, 1] = S[:, 0], S[:, 1]
+    sigma[:, 0, 1] = sigma[:, 1, 0] = S[:, 2]
+    eig = symmetric_eigen(sigma)
+    plus, minus = split_stress(sigma, eig)
+    grad, area = shape_gradients(mesh.rest, mesh.tris)
+    f_plus, f_minus = nodal_forces(mesh.rest, mesh.rest, mesh.tris, np.stack([plus, minus]),
+                                   area * mat.thickness, grad)
+    zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
+    principal = principal_max(zeta)
+    zeta_max = principal[0]
+    if not np.isfinite(zeta_max).all():
+        raise StageError(f"non-finite separation tensor at {int((~np.isfinite(zeta_max)).sum())} node(s)")
+    sigma_max = nodal_average(mesh.tris, eig[1], area, n)
+    formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
+    candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
+    t2 = time.perf_counter()
+    values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": zeta_max, "sigma_max": sigma_max}
+    breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
+    cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
+    new_mesh, arrays = breaking.finish()
+    t3 = time.perf_counter()
+    if done:
+        new_energy = make_energy(scene, new_mesh)
+        phi = new_energy.carry_edge_dofs(energy.topology, phi)
+        factorizer = Factorizer()  # a new pattern: a new analysis
+    else:
+        new_energy = energy
+    new_state = replace(state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]), phi=frozen(np.array(phi)),
+                        energy=new_energy, fixed=arrays["fixed"], fixed_load=arrays["fixed_load"],
+                        grip=arrays["grip"], cracks=cracks, factorizer=factorizer)
+    t4 = time.perf_counter()
+    seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
+               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3}
+    report = StepReport(step=k, zeta_max=arrays["zeta_max"], sigma_max=arrays["sigma_max"],
+                        broken=done[0] if done else None, crack_id=ids[0] if ids else None, breaks=tuple(done),
+                        crack_ids=tuple(ids), held_pieces=n_held, seconds=seconds, loads=loads, energy=energies,
+                        newton=tuple(newton))
+    return new_state, report

@@ -1,0 +1,203 @@
+"""Newton's method on the shell's incremental potential, with a backtracking line search and sparse
+Cholesky factors (CHOLMOD when scikit-sparse is installed, else SuperLU).
+
+One implicit Euler substep of length h minimises (Codim-IPC's form, with Rayleigh damping added)
+
+    Φ(q) = E(q) − fᵀx + 1/(2h²) ‖x − x̂‖²_M + α/(2h) ‖x − xₙ‖²_M + β/(2h) (q − qₙ)ᵀ Kₙ (q − qₙ),
+
+x̂ = xₙ + h vₙ, M the lumped mass, E the elastic energy (pipeline.sim.shell.energy), f the applied
+forces and gravity, α the mass- and β the stiffness-proportional damping (Kₙ the projected
+Hessian at the substep's start). Its stationarity condition is the implicit Euler update
+M (vₙ₊₁ − vₙ)/h = f − ∇E(xₙ₊₁) − α M vₙ₊₁ − β Kₙ vₙ₊₁. The static integrator drops the inertia and
+damping terms (Φ = E − fᵀx).
+
+Prescribed dofs (fixed and gripped nodes, held pieces) are set to their targets before the first
+iteration and never move; the others are free. Every iteration solves (H_ff + μI) Δ = −g_f with the
+element-wise PSD-projected Hessian (a descent direction) and halves the step until Φ decreases
+(Armijo). μ is a proximal shift, 1e-12 of the largest diagonal entry, that vanishes at the solution
+(it moves the iterate, not the minimum) and makes the zero-stiffness modes of a static sheet (a flat
+membrane rotating about the line of two anchors) solvable; it grows 100-fold when a factorization
+meets a non-positive pivot. Newton stops when the largest position update is below `tolerance` (m)
+and the largest edge-dof update times the mean element size is too.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from pipeline.errors import StageError
+from pipeline.sim.solver import SIMPLICIAL_BELOW, cholmod_available
+
+ARMIJO = 1e-4
+MAX_HALVINGS = 30
+PROXIMAL = 1e-12
+# Gauss–Newton for the bending term (PSD by construction) with the membrane's element Hessian
+# eigen-clamped: 2.5x cheaper to evaluate than clamping the whole 21-dof element at 10k triangles
+# (0.24 against 0.61 s), and in shell_pull's wrinkling sheet it took about as many iterations.
+PROJECTION = "gauss-newton"
+
+
+@dataclass(frozen=True)
+class Inertia:
+    """The dynamic terms of a substep: mass (n,) kg per node, predictor x̂ (n, 3) m, start xₙ (n, 3)
+    and qₙ (dofs), step h (s), damping α (1/s) and β (s) with Kₙ (the projected Hessian at qₙ, or
+    None when β = 0)."""
+
+    mass: np.ndarray
+    x_hat: np.ndarray
+    x_start: np.ndarray
+    q_start: np.ndarray
+    h: float
+    alpha: float = 0.0
+    beta: float = 0.0
+    K_start: sp.csr_matrix | None = None
+
+
+@dataclass(frozen=True)
+class NewtonResult:
+    q: np.ndarray
+    iterations: int
+    residual: float  # N: the largest free entry of ∇Φ at the result
+    converged: bool
+    factorizations: int
+    seconds: dict
+
+
+class Factorizer:
+    """Sparse symmetric positive-definite solves that reuse CHOLMOD's symbolic analysis (the fill-
+    reducing ordering) while the matrix pattern stays the same: across Newton iterations, substeps
+    and steps until the topology or the free set changes."""
+
+    def __init__(self):
+        self._pattern = None
+        self._symbolic = None
+
+    def solve(self, A: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
+        """x with A x = b for symmetric A; raises np.linalg.LinAlgError when A is not positive definite."""
+        if cholmod_available():
+            from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+
+            A = sp.csc_matrix(A)
+            A.sort_indices()
+            key = (A.shape[0], A.indptr.tobytes(), A.indices.tobytes())
+            if self._pattern != key:
+                mode = "simplicial" if A.shape[0] < SIMPLICIAL_BELOW else "supernodal"
+                self._symbolic = analyze(A, ordering_method="nesdis", mode=mode)
+                self._pattern = key
+            try:
+                factor = self._symbolic.cholesky(A)
+                if A.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
+                    raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
+            except CholmodNotPositiveDefiniteError as exc:
+                raise np.linalg.LinAlgError(str(exc)) from None
+            return factor(b)
+        try:
+            lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+        except RuntimeError as exc:
+            raise np.linalg.LinAlgError(str(exc)) from None
+        x = lu.solve(b)
+        if not np.isfinite(x).all() or float(b @ x) <= 0.0:
+            raise np.linalg.LinAlgError("not positive definite")
+        return x
+
+
+def _objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int):
+    """Φ(q) and, for order 2, its gradient and Hessian (sparse, all dofs)."""
+    ev = energy.evaluate(q, order=order, project=PROJECTION)
+    nx = 3 * energy.n_vertices
+    x = q[:nx]
+    value = ev.value - float(f @ x)
+    grad = hess = None
+    if order >= 1:
+        grad = ev.grad.copy()
+        grad[:nx] -= f
+    if inertia is not None:
+        m3 = np.repeat(inertia.mass, 3)
+        d_hat = x - inertia.x_hat.ravel()
+        d_start = x - inertia.x_start.ravel()
+        h = inertia.h
+        value += 0.5 / h**2 * float(m3 @ (d_hat * d_hat)) + 0.5 * inertia.alpha / h * float(m3 @ (d_start * d_start))
+        dq = q - inertia.q_start
+        if inertia.beta > 0.0:
+            value += 0.5 * inertia.beta / h * float(dq @ (inertia.K_start @ dq))
+        if order >= 1:
+            grad[:nx] += m3 * d_hat / h**2 + inertia.alpha / h * m3 * d_start
+            if inertia.beta > 0.0:
+                grad += inertia.beta / h * (inertia.K_start @ dq)
+        if order >= 2:
+            diag = np.zeros(len(q))
+            diag[:nx] = m3 / h**2 + inertia.alpha / h * m3
+            hess = ev.hess + sp.diags(diag, format="csr")
+            if inertia.beta > 0.0:
+                hess = hess + (inertia.beta / h) * inertia.K_start
+    elif order >= 2:
+        hess = ev.hess
+    return value, grad, hess
+
+
+def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
+             tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer) -> NewtonResult:
+    """Newton on Φ from q0 (prescribed dofs already at their targets) over the `free` (dofs,) bool
+    dofs; see the module docstring. f: (3n,) N applied forces and gravity."""
+    import time
+
+    q = np.array(q0, dtype=np.float64)
+    idx = np.flatnonzero(free)
+    nx = 3 * energy.n_vertices
+    is_x = idx < nx
+    timing = {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
+    factorizations = 0
+    residual = 0.0
+    if not len(idx):
+        return NewtonResult(q, 0, 0.0, True, 0, timing)
+    for it in range(1, max_iterations + 1):
+        t0 = time.perf_counter()
+        value, grad, hess = _objective(energy, q, f, inertia, 2)
+        g = grad[idx]
+        residual = float(np.abs(g).max())
+        H = hess[idx][:, idx].tocsc()
+        t1 = time.perf_counter()
+        timing["assembly"] += t1 - t0
+        shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
+        for _ in range(8):
+            try:
+                step = factorizer.solve(H + sp.identity(len(idx), format="csc") * shift, -g)
+                factorizations += 1
+                break
+            except np.linalg.LinAlgError:
+                factorizations += 1
+                shift = max(shift * 100.0, 1e-300)
+        else:
+            raise StageError("the shell's Newton system is not positive definite even with a large shift "
+                             "(a degenerate sheet or extreme loads)")
+        t2 = time.perf_counter()
+        timing["solve"] += t2 - t1
+        slope = float(g @ step)
+        alpha = 1.0
+        trial = q.copy()
+        for _ in range(MAX_HALVINGS):
+            trial[idx] = q[idx] + alpha * step
+            v, _, _ = _objective(energy, trial, f, inertia, 0)
+            if np.isfinite(v) and v <= value + ARMIJO * alpha * min(slope, 0.0):
+                break
+            alpha *= 0.5
+        else:
+            trial[idx] = q[idx]  # no decrease found: at the floor of round-off
+            timing["line_search"] += time.perf_counter() - t2
+            return NewtonResult(q, it, residual, _small(step, is_x, tolerance, element_size), factorizations, timing)
+        timing["line_search"] += time.perf_counter() - t2
+        q = trial
+        if _small(alpha * step, is_x, tolerance, element_size):
+            _, grad, _ = _objective(energy, q, f, inertia, 1)
+            return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
+    return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
+
+
+def _small(step: np.ndarray, is_x: np.ndarray, tolerance: float, element_size: float) -> bool:
+    dx = float(np.abs(step[is_x]).max(initial=0.0))
+    dphi = float(np.abs(step[~is_x]).max(initial=0.0)) * element_size
+    return dx < tolerance and dphi < tolerance
