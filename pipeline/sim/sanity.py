@@ -23,7 +23,7 @@ if TYPE_CHECKING:  # the scene parser may call sheet_problem: no import of it at
 
 RUNAWAY_ADVICE = ("the paper's linear update under a constant load runs away once the sheet is weak: "
                   "ramp the load ([[loads.force]].keys), simulate fewer steps, or use the shell mechanics "
-                  "once it exists")
+                  "([simulation] mechanics = \"shell\")")
 
 
 def sheet_diagonal(scene: Scene) -> float:
