@@ -1,0 +1,401 @@
+"""The shell mechanics through the scene API (`[simulation] mechanics = "shell"`, pipeline.sim.shell.
+mechanics via pipeline.sim.stage.simulate), each test against an answer computed apart from the code:
+
+- a strip turned rigidly by grips keeps zero energy and stress (its rotated copy is the answer);
+- the Euler buckling load of a clamped–free strip, π² D b / (4 ℓ²), from a compressing grip's reaction;
+- the first cantilever frequency (1.875² / 2π) √(D / (ρ t L⁴)) from zero crossings of the tip;
+- with damping the mechanical energy never increases;
+- a cantilever under (scaled-down) gravity deflects q L⁴ / (8 D) through the full Newton path;
+- the reactions balance the applied forces and gravity (shell and paper mechanics);
+- same scene, same bytes; every step's invariants; normals in the step PLY;
+- a piece torn loose falls ½ g t² (implicit Euler) or is held (static);
+- the new scene keys' error messages.
+
+Material: E 4 GPa, ν 0, t 0.1 mm, ρ 800 kg/m³ (D = E t³ / 12 = 3.33e-4 N·m). A box clamp holds the
+positions of the nodes in it, not the bending rotation at its edge (the fixed faces can still bend
+through their edge directors), so a box clamp acts ≈ 0.6 element sizes inside its edge: against the
+free length L_f from the box edge the clamped tests' error is O(h) (measured ≈ 1.3 h / L_f on the
+frequency, ≈ 2.4 h / L_f on the tip deflection and on the two-clamp buckling load), which is why
+they compare two resolutions.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import parse_scene
+from pipeline.io.ply import read_ply
+from pipeline.scene import SceneError
+from pipeline.sim.mesh import components, mesh_problems
+from pipeline.sim.stage import simulate, step_files
+from tests.conftest import scene_with
+
+E, NU, T, RHO = 4.0e9, 0.0, 1.0e-4, 800.0  # Pa, -, m, kg/m³
+D = E * T**3 / 12.0  # N·m, plate rigidity for ν = 0
+TOUGH = 1e9  # N: no node ever breaks in these tests (only pre-cut slits tear the sheet)
+
+
+def shell_scene(width: float, height: float, resolution: int, loads: dict, name: str = "shell_test",
+                sheet: dict | None = None, **simulation):
+    """A grid shell scene of a `width` × `height` m sheet with the test material and `loads`."""
+    return parse_scene({
+        "sheet": {"width": width, "height": height, "resolution": resolution, **(sheet or {})},
+        "material": {"youngs_modulus": E, "poisson_ratio": NU, "thickness": T, "density": RHO,
+                     "toughness": TOUGH},
+        "loads": loads,
+        "simulation": {"mechanics": "shell", "steps": 1, **simulation},
+    }, name)
+
+
+def all_steps(scene) -> list:
+    return list(simulate(scene))
+
+
+def reaction(step, kind: str, index: int = 0) -> np.ndarray:
+    """(3,) N the reaction of the step record's `kind` load `index`."""
+    (r,) = [x["reaction"] for x in step.report.loads if x["kind"] == kind and x["index"] == index]
+    return np.array(r)
+
+
+def at_x(rest: np.ndarray, x: float) -> np.ndarray:
+    """(n,) bool the nodes of the rest column at x."""
+    return np.abs(rest[:, 0] - x) < 1e-9
+
+
+def relative_error(value: float, exact: float) -> float:
+    return abs(value / exact - 1.0)
+
+
+# --- 1. rigid rotation ----------------------------------------------------------------------------
+
+def rotation(axis: str, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    if axis == "x":
+        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+# A grip moves all its nodes by one offset, so a grip can carry a rigid rotation only if its nodes lie
+# on a line parallel to the rotation axis: the long edges (y = 0, y = b) for an axis along x, the
+# short edges (x = 0, x = L) for an axis along y. The axis passes through an off-centre point and the
+# strip also translates, so no node is on the axis.
+@pytest.mark.parametrize("axis", ["x", "y"])
+def test_rigid_rotation_by_grips_keeps_zero_stress(axis):
+    L, b, steps = 0.1, 0.02, 6
+    turn = np.pi / 2  # 90° in 6 static steps (continuation)
+    centre = np.array([L / 3, -b / 3, 0.004])
+    shift = np.array([0.002, -0.001, 0.003])  # m, reached linearly with the rotation
+    lines = ([((0.0, 0.0), (L, 0.0)), ((0.0, b), (L, b))] if axis == "x"
+             else [((0.0, 0.0), (0.0, b)), ((L, 0.0), (L, b))])
+    grips = []
+    for p0, p1 in lines:
+        p = np.array([*p0, 0.0])
+        path = [[k, *((rotation(axis, turn * k / steps) - np.eye(3)) @ (p - centre) + shift * k / steps)]
+                for k in range(1, steps + 1)]
+        grips.append({"box": [list(p0), list(p1)], "path": path})
+    scene = shell_scene(L, b, 20, {"grip": grips}, integrator="static", gravity=[0.0, 0.0, 0.0], steps=steps,
+                        substeps=1, newton_tolerance=1e-10)
+    # Zero: a strain of 1e-9 (the 15° step's linearized strain is 0.03, its Green strain 0 exactly).
+    eps = 1e-9
+    zero_energy = E * T * L * b * eps**2  # J: 8e-16
+    zero_stress = E * eps  # Pa: 4
+    for s in all_steps(scene)[1:]:
+        R = rotation(axis, turn * s.index / steps)
+        rest3 = np.column_stack([s.rest, np.zeros(len(s.rest))])
+        expected = (rest3 - centre) @ R.T + centre + shift * s.index / steps
+        assert np.abs(s.positions - expected).max() < 1e-9 * L, s.index  # the rotated copy, to 1e-9 L
+        assert s.report.energy["membrane"] < zero_energy and s.report.energy["bending"] < zero_energy, s.report.energy
+        assert np.abs(s.state.energy.membrane_stress(s.positions)).max() < zero_stress
+
+
+# --- 2. Euler buckling ----------------------------------------------------------------------------
+
+BUCKLING_SHORTENING = (0.5, 2.0, 4.0, 6.0)  # grip travel per step, in units of the critical shortening
+
+
+def buckling_reactions(support: str, resolution: int, L: float = 0.1, b: float = 0.005):
+    """(P / P_cr per step, max |z| per step) of a strip compressed along x by a grip, and P_cr (N).
+
+    A grip prescribes all three components of its nodes, so its end cannot be free (it is held in z):
+    the clamped–free strip is reached by symmetry instead. "clamped": both ends clamped by boxes two
+    element rows long (a fixed box, a grip box); the clamped–clamped strip of free length L_f
+    buckles at 4π² D b / L_f² = π² D b / (4 ℓ²) with ℓ = L_f / 4, its quarter from a clamp to the
+    inflection point being a clamped–free strip (zero moment and shear there). "pinned": one node
+    column fixed, one gripped (edge rotations free); P_cr = π² D b / L² = π² D b / (4 ℓ²) with ℓ =
+    L / 2, each half a clamped–free strip (zero slope at mid-span). Imperfection: a z force of 1e-6 P_cr
+    on the mid-span column (the symmetric first mode of both)."""
+    h = L / resolution
+    if support == "clamped":
+        c = 2 * h
+        free_length = L - 2 * c
+        fixed, grip_box = {"box": [[0.0, 0.0], [c, b]]}, [[L - c, 0.0], [L, b]]
+    else:
+        free_length = L
+        fixed, grip_box = {"box": [[0.0, 0.0], [0.0, b]]}, [[L, 0.0], [L, b]]
+    ell = free_length / 4 if support == "clamped" else free_length / 2
+    p_cr = np.pi**2 * D * b / (4 * ell**2)
+    d_cr = p_cr * free_length / (E * T * b)  # m: the straight strip's shortening at P_cr
+    path = [[0, 0.0, 0.0, 0.0]] + [[k, -f * d_cr, 0.0, 0.0] for k, f in enumerate(BUCKLING_SHORTENING, start=1)]
+    loads = {"fixed": [fixed], "grip": [{"box": grip_box, "path": path}],
+             "force": [{"box": [[L / 2 - h / 2, 0.0], [L / 2 + h / 2, b]], "force": [0.0, 0.0, 1e-6 * p_cr]}]}
+    # The shortening at buckling is ~1e-7 m: Newton must resolve far below it.
+    scene = shell_scene(L, b, resolution, loads, integrator="static", gravity=[0.0, 0.0, 0.0],
+                        steps=len(BUCKLING_SHORTENING), substeps=1, newton_tolerance=1e-13, newton_iterations=200)
+    steps = all_steps(scene)[1:]
+    ratio = np.array([-reaction(s, "grip")[0] / p_cr for s in steps])  # the grip pushes in −x on the sheet
+    lateral = np.array([np.abs(s.positions[:, 2]).max() for s in steps])
+    return ratio, lateral, p_cr
+
+
+# Measured (P at 6 × the critical shortening / P_cr): clamped 0.933 (40 cells), 0.969 (80) — the box
+# clamps' O(h) softness; pinned 0.9953 (20), 0.9988 (40) — O(h²), the bending discretization alone.
+@pytest.mark.parametrize("support, resolutions", [("clamped", (40, 80)), ("pinned", (20, 40))])
+def test_buckling_load_from_the_grip_reaction_is_the_clamped_free_euler_load(support, resolutions):
+    errors = []
+    for res in resolutions:
+        ratio, lateral, _ = buckling_reactions(support, res)
+        # Before buckling the reaction is the membrane's E t b δ / L_f (ν = 0), to 1e-4.
+        assert relative_error(ratio[0], BUCKLING_SHORTENING[0]) < 1e-4, ratio
+        # The plateau: 50 % more shortening changes the force by under 0.1 % while the strip bows out.
+        assert abs(ratio[3] / ratio[2] - 1.0) < 1e-3, ratio
+        assert lateral[3] > 1e3 * lateral[0], lateral
+        errors.append(abs(ratio[3] - 1.0))
+    assert errors[-1] < 0.05, errors  # within 5 % at the finer resolution
+    assert errors[1] < errors[0], errors  # and the error falls with refinement
+
+
+# --- 3. cantilever frequency ----------------------------------------------------------------------
+
+def cantilever_frequency(resolution: int, L: float = 0.1, b: float = 0.005, per_period: int = 100):
+    """(measured, analytic) first frequency (Hz) of a strip clamped by a box two element rows long.
+    A tip force (static tip deflection 1e-5 m, linear regime) is held for a quarter period, then
+    released; the period is twice the mean spacing of the tip z's zero crossings (linear
+    interpolation between substeps), one substep per step."""
+    h = L / resolution
+    c = 2 * h
+    free_length = L - c
+    f_exact = 1.875**2 / (2 * np.pi) * np.sqrt(D / (RHO * T * free_length**4))
+    dt = 1.0 / (f_exact * per_period)
+    hold = per_period // 4
+    force = 3 * D * b * 1e-5 / free_length**3  # N: tip deflection F L³ / (3 D b) = 1e-5 m
+    loads = {"fixed": [{"box": [[0.0, 0.0], [c, b]]}],
+             "force": [{"box": [[L, 0.0], [L, b]], "force": [0.0, 0.0, force], "keys": [[1, 1.0], [hold, 1.0],
+                                                                                     [hold + 1, 0.0]]}]}
+    scene = shell_scene(L, b, resolution, loads, gravity=[0.0, 0.0, 0.0], steps=hold + int(1.6 * per_period),
+                        substeps=1, time_step=dt, newton_tolerance=1e-12)
+    steps = all_steps(scene)
+    tip = at_x(steps[0].rest, L)
+    z = np.array([s.positions[tip, 2].mean() for s in steps])[hold + 1:]
+    t = dt * np.arange(hold + 1, hold + 1 + len(z))
+    i = np.flatnonzero(np.sign(z[:-1]) * np.sign(z[1:]) < 0)
+    crossings = t[i] - z[i] * (t[i + 1] - t[i]) / (z[i + 1] - z[i])
+    assert len(crossings) >= 3, crossings
+    period = 2.0 * (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    return 1.0 / period, f_exact
+
+
+# Implicit Euler at 100 substeps per period (ωh = 0.063) lengthens the period by ≈ (ωh)²/3 = 0.13 %
+# (its phase per step is atan ωh) and damps the amplitude by ≈ 18 % per period; the clamp's O(h)
+# softness dominates: measured f / f_exact = 0.936 (20 cells), 0.968 (40 cells).
+@pytest.mark.slow
+def test_cantilever_first_frequency_matches_euler_bernoulli():
+    errors = []
+    for res in (20, 40):
+        f, f_exact = cantilever_frequency(res)
+        errors.append(relative_error(f, f_exact))
+    assert errors[-1] < 0.05, errors
+    assert errors[1] < errors[0], errors
+
+
+# --- 4. energy with damping -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("damping_mass, damping_stiffness", [(2.0, 0.0), (0.0, 1e-4)])
+def test_with_damping_the_mechanical_energy_never_increases(damping_mass, damping_stiffness):
+    """A square sheet hanging from two corners falls and swings (jittered mesh, default gravity and
+    frame, 4 substeps). Total = membrane + bending + kinetic + gravity (−Σ m g·(x − x_rest)), 0 at
+    step 0. Tolerance: 1e-9 of the largest term (round-off and Newton's 1e-7 m stopping rule are far
+    below it; the drops are ~1e-6 of it per step and more)."""
+    scene = shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]},
+                        sheet={"mesh": "jittered"}, steps=8, substeps=4, damping_mass=damping_mass,
+                        damping_stiffness=damping_stiffness)
+    energies = [s.report.energy for s in all_steps(scene)[1:]]
+    total = np.array([0.0] + [sum(e[k] for k in ("membrane", "bending", "kinetic", "gravity")) for e in energies])
+    scale = max(max(abs(e["gravity"]), e["kinetic"]) for e in energies)
+    assert scale > 1e-5  # it did fall (J)
+    assert np.diff(total).max() <= 1e-9 * scale, np.diff(total)
+
+
+# --- 5. cantilever under gravity ------------------------------------------------------------------
+
+def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
+    """(tip z, q L_f⁴ / (8 D)) of a strip clamped by a box two element rows long under gravity g (m/s²,
+    scaled down from 9.81 so that the deflection, 3e-5 m, is 3e-4 L: the linear regime)."""
+    c = 2 * L / resolution
+    scene = shell_scene(L, b, resolution, {"fixed": [{"box": [[0.0, 0.0], [c, b]]}]}, integrator="static",
+                        gravity=[0.0, 0.0, -g], substeps=1, newton_tolerance=1e-12)
+    last = all_steps(scene)[-1]
+    tip = last.positions[at_x(last.rest, L), 2].mean()
+    return tip, -RHO * T * g * (L - c)**4 / (8 * D)
+
+
+# Measured w / w_exact: 1.062 (40 cells), 1.030 (80): first order, the box clamp's softness.
+def test_cantilever_under_gravity_deflects_q_l4_over_8d():
+    errors = []
+    for res in (40, 80):
+        w, exact = gravity_tip_deflection(res)
+        assert abs(w) < 1e-3 * 0.1  # ≪ L: the linear answer applies
+        errors.append(relative_error(w, exact))
+    assert errors[-1] < 0.05, errors
+    assert errors[1] < errors[0], errors
+
+
+# --- 6. force balance -----------------------------------------------------------------------------
+
+def test_shell_reactions_balance_forces_and_gravity():
+    """Static shell: a box clamp, a grip lifting and pulling the far end, a slanted point force and
+    default gravity. Σ reactions (fixed + grip) + Σ forces + total weight ρ t W H g = 0, to 1e-6 of
+    the largest of them (the weight from the rest area, not the code's lumped masses)."""
+    W, H = 0.1, 0.02
+    loads = {"fixed": [{"box": [[0.0, 0.0], [0.01, H]]}],
+             "grip": [{"box": [[W, 0.0], [W, H]], "path": [[0, 0.0, 0.0, 0.0], [2, 1e-5, 0.0, 0.004]]}],
+             "force": [{"at": [0.05, 0.01], "force": [0.01, 0.02, -0.005]}]}
+    scene = shell_scene(W, H, 10, loads, integrator="static", steps=2, substeps=2, newton_tolerance=1e-10)
+    weight = RHO * T * W * H * np.array(scene.simulation.gravity)
+    for s in all_steps(scene)[1:]:
+        terms = [reaction(s, "fixed"), reaction(s, "grip"), reaction(s, "force"), weight]
+        scale = max(np.abs(r).max() for r in terms)
+        assert np.abs(sum(terms)).max() < 1e-6 * scale, terms
+        assert np.abs(reaction(s, "grip")).max() > np.abs(weight).max()  # the grip carries load
+
+
+@pytest.mark.parametrize("forces", [None, [[-20.0, 3.0], [20.0, 5.0]]], ids=["default", "unbalanced"])
+def test_paper_reactions_balance_the_forces(forces):
+    """The paper's mechanics (scenes/default.toml, 3 steps): Σ fixed reactions + Σ forces = 0 in x
+    and y to 1e-6 of the force. "unbalanced" adds upward components so the supports must carry 8 N."""
+    changes = {"simulation": {"steps": 3}}
+    if forces is not None:
+        changes["loads"] = {"fixed": [{"at": [0.099, 0.0]}, {"at": [0.198, 0.0]}],
+                            "force": [{"at": [0.136, 0.21], "force": forces[0]}, {"at": [0.161, 0.21], "force": forces[1]}]}
+    scene = scene_with("default", changes)
+    for s in all_steps(scene)[1:]:
+        total = np.zeros(3)
+        for r in s.report.loads:
+            total += np.array(r["reaction"])
+        assert np.abs(total[:2]).max() < 1e-6 * 20.0, (s.index, s.report.loads)
+        if forces is not None:
+            support = sum(np.array(r["reaction"]) for r in s.report.loads if r["kind"] == "fixed")
+            assert abs(support[1] + 8.0) < 1e-6 * 20.0, support
+
+
+# --- 7. determinism and invariants ----------------------------------------------------------------
+
+def drape_scene():
+    """A jittered sheet hanging from two corners with a slit, 3 frames."""
+    return shell_scene(0.1, 0.08, 8, {"fixed": [{"at": [0.0, 0.08]}, {"at": [0.1, 0.08]}]},
+                       sheet={"mesh": "jittered", "cuts": [{"points": [[0.05, 0.0], [0.05, 0.03]]}]}, steps=3,
+                       damping_mass=1.0, seed=5)
+
+
+def test_same_shell_scene_gives_the_same_bytes_and_valid_steps(tmp_path):
+    scene = drape_scene()
+    first, second = all_steps(scene), all_steps(scene)
+    assert len(first) == len(second) == 4
+    for a, b in zip(first, second):
+        assert np.array_equal(a.positions, b.positions), a.index
+        files_a, files_b = step_files(scene, a), step_files(scene, b)
+        assert files_a == files_b, a.index
+        assert np.isfinite(a.positions).all()
+        assert mesh_problems(a.state.mesh) == [], a.index
+        name = next(k for k in files_a if k.endswith(".ply"))
+        (tmp_path / name).write_bytes(files_a[name])
+        fields, faces = read_ply(tmp_path / name)
+        normal = np.column_stack([fields["nx"], fields["ny"], fields["nz"]]).astype(np.float64)
+        assert np.abs(np.linalg.norm(normal, axis=1) - 1.0).max() < 1e-6  # unit (float32)
+        # Oriented like the counter-clockwise faces: positive on each vertex's summed face normals.
+        x = np.column_stack([fields["x"], fields["y"], fields["z"]]).astype(np.float64)
+        cross = np.cross(x[faces[:, 1]] - x[faces[:, 0]], x[faces[:, 2]] - x[faces[:, 0]])
+        summed = np.zeros_like(x)
+        for c in range(3):
+            summed[:, c] = np.bincount(faces.ravel(), weights=np.repeat(cross[:, c], 3), minlength=len(x))
+        assert (np.einsum("ij,ij->i", normal, summed) > 0.0).all(), a.index
+    assert np.abs(first[-1].positions[:, 2]).max() > 1e-3  # it left the plane (m)
+
+
+# --- 8. torn pieces -------------------------------------------------------------------------------
+
+def torn_strip(integrator: str):
+    """A 0.1 × 0.02 m strip clamped at x ≤ 5 mm, cut fully across at x = 0.05 m before step 0: the
+    far half has no anchor. 3 frames of 8 substeps, default gravity."""
+    return shell_scene(0.1, 0.02, 20, {"fixed": [{"box": [[0.0, 0.0], [0.005, 0.02]]}]},
+                       sheet={"cuts": [{"points": [[0.05, 0.0], [0.05, 0.02]]}]}, integrator=integrator,
+                       steps=3, substeps=8)
+
+
+def loose_nodes(step0) -> np.ndarray:
+    mesh = step0.state.mesh
+    count, label = components(mesh.n_nodes, mesh.tris)
+    assert count == 2
+    return label != label[np.flatnonzero(step0.state.fixed)[0]]
+
+
+def test_a_torn_loose_piece_falls_freely():
+    """Free fall under implicit Euler: after N substeps of h, z = −½ g h² N (N + 1), i.e. ½ g t²
+    (1 + 1/N) — the continuum ½ g t² within 1/N (12.5 % after one frame of 8 substeps, 4.2 % after 3)."""
+    scene = torn_strip("implicit_euler")
+    steps = all_steps(scene)
+    loose = loose_nodes(steps[0])
+    g = -scene.simulation.gravity[2]
+    h = scene.simulation.time_step / scene.simulation.substeps
+    for s in steps[1:]:
+        assert s.report.held_pieces == 0
+        n = s.index * scene.simulation.substeps
+        z = s.positions[loose, 2]
+        discrete = -0.5 * g * h**2 * n * (n + 1)
+        assert np.abs(z - discrete).max() < 1e-6 * abs(discrete), s.index  # every node: a rigid fall
+        continuum = -0.5 * g * (n * h)**2
+        assert relative_error(z.mean(), continuum) < 1.0 / n + 1e-6, s.index
+        # It falls flat and unstrained: x, y stay at rest.
+        assert np.abs(s.positions[loose, :2] - s.rest[loose]).max() < 1e-9
+
+
+def test_a_torn_loose_piece_is_held_under_static():
+    steps = all_steps(torn_strip("static"))
+    loose = loose_nodes(steps[0])
+    for s in steps[1:]:
+        assert s.report.held_pieces == 1
+        assert np.array_equal(s.positions[loose], steps[0].positions[loose]), s.index
+        assert s.positions[~loose, 2].min() < -1e-4  # the anchored half sags under gravity (m)
+
+
+# --- scene keys -----------------------------------------------------------------------------------
+
+BASE_SHELL = parse_scene({"sheet": {"width": 0.1, "height": 0.05, "resolution": 8},
+                          "simulation": {"mechanics": "shell", "steps": 1}}, "keys_shell")
+BASE_PAPER = parse_scene({"sheet": {"width": 0.1, "height": 0.05, "resolution": 8},
+                          "loads": {"fixed": [{"at": [0.0, 0.0]}, {"at": [0.1, 0.0]}]}, "simulation": {"steps": 1}},
+                         "keys_paper")
+
+
+@pytest.mark.parametrize("mechanics, changes, expected", [
+    ("paper", {"simulation": {"integrator": "static"}}, "[simulation].integrator: only the shell"),
+    ("paper", {"material": {"density": 700.0}}, "[material].density: only the shell"),
+    ("shell", {"loads": {"fixed": [{"box": [[0.001, 0.001], [0.002, 0.002]]}]}},
+     "[[loads.fixed]][1].box: the box [[0.001, 0.001], [0.002, 0.002]] holds no node"),
+    ("paper", {"loads": {"force": [{"at": [0.05, 0.05], "force": [0.0, 0.0, 1.0]}]}},
+     "[[loads.force]][1].force = [0.0, 0.0, 1.0]: a force out of the sheet's plane"),
+    ("shell", {"loads": {"grip": [{"at": [0.1, 0.0], "path": [[2, 0.0, 0.0, 0.01], [1, 0.0, 0.0, 0.0]]}]}},
+     "[[loads.grip]][1].path = [[2, 0.0, 0.0, 0.01], [1, 0.0, 0.0, 0.0]], expected"),
+    ("shell", {"sheet": {"cuts": [{"points": [[0.05, 0.0]]}]}},
+     "[[sheet.cuts]][1].points = [[0.05, 0.0]], expected a list of at least 2"),
+], ids=["shell-key-in-paper", "density-in-paper", "empty-box", "z-force-in-paper", "path-t-decreasing",
+        "cut-one-point"])
+def test_scene_errors_name_the_key(mechanics, changes, expected):
+    """One line naming the key; a box is checked against the mesh, before step 0 (the rest when parsed)."""
+    base = BASE_SHELL if mechanics == "shell" else BASE_PAPER
+    with pytest.raises(SceneError) as info:
+        next(simulate(scene_with(base, changes)))
+    message = str(info.value)
+    assert expected in message, message
+    assert "\n" not in message
+    if "path" in expected:
+        assert "increasing" in message, message
