@@ -409,15 +409,17 @@ def _fmt(v: Any) -> str:
     return repr(v)
 
 
+def _is_number(x: Any) -> bool:
+    """A finite int or float (a bool is not a number here)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _coerce(path: str, keypath: str, key: Key, value: Any) -> Any:
     def bad(expected: str) -> SceneError:
         return SceneError(f"{path}: {keypath} = {_fmt(value)}, expected {expected}")
 
-    def is_number(x: Any) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool)
-
     if key.kind == "float":
-        if not is_number(value) or not math.isfinite(value):
+        if not _is_number(value):
             raise bad("a number" + (f" ({key.unit})" if key.unit else ""))
         value = float(value)
     elif key.kind == "int":
@@ -434,7 +436,7 @@ def _coerce(path: str, keypath: str, key: Key, value: Any) -> Any:
     elif key.kind in ("vec2", "vec3"):
         n = 2 if key.kind == "vec2" else 3
         if (not isinstance(value, list) or len(value) != n
-                or not all(is_number(x) and math.isfinite(x) for x in value)):
+                or not all(_is_number(x) for x in value)):
             raise bad(f"a list of {n} numbers")
         value = tuple(float(x) for x in value)
     if key.check is not None and not key.check(value):
@@ -465,11 +467,8 @@ def _parse_point(path: str, keypath: str, value: Any, sheet: Any) -> tuple[float
 
 def _parse_keys(path: str, keypath: str, value: Any) -> tuple[tuple[float, float], ...]:
     """A load curve: a non-empty list of [t, scale] pairs with strictly increasing t."""
-    def is_number(x: Any) -> bool:
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
     ok = (isinstance(value, list) and len(value) > 0
-          and all(isinstance(p, list) and len(p) == 2 and all(is_number(x) for x in p) for p in value))
+          and all(isinstance(p, list) and len(p) == 2 and all(_is_number(x) for x in p) for p in value))
     if ok:
         keys = tuple((float(p[0]), float(p[1])) for p in value)
         if all(b[0] > a[0] for a, b in zip(keys, keys[1:])):
@@ -486,10 +485,6 @@ _LOAD_ENTRIES = {  # kind: (required keys, optional keys); "at" may be replaced 
 _MISSING = {"at": "[x, y] in m (or a box = [[xmin, ymin], [xmax, ymax]])", "force": "[fx, fy] or [fx, fy, fz] in N",
             "displacement": "[dx, dy] or [dx, dy, dz] in m per step (or a path = [[t, dx, dy, dz], ...])"}
 _PLANAR = "out of the sheet's plane needs [simulation] mechanics = \"shell\" (the paper's mechanics is 2D)"
-
-
-def _is_number(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _parse_vector(path: str, keypath: str, value: Any, unit: str) -> tuple[float, float, float]:
