@@ -88,6 +88,23 @@ class LoadNodes:
         return self.fixed if self.grip is None else self.fixed | (self.grip >= 0)
 
 
+def load_reactions(scene: Scene, support: np.ndarray, held: np.ndarray, fixed: np.ndarray, fixed_load: np.ndarray,
+                   grip: np.ndarray | None, forces: np.ndarray, force_owner: np.ndarray) -> tuple[dict, ...]:
+    """The step record's loads, for either mechanics: per [[loads.fixed]] and [[loads.grip]] entry
+    the sum over its nodes (held pieces excluded) of `support` (n, 2 or 3), the force (N) the
+    support exerts on the sheet; per [[loads.force]] entry the sum of the force entries (k, 2 or 3)
+    it owns (`force_owner`), as applied this step. Reactions are 3-vectors (z = 0 for 2D input)."""
+    out = []
+    for i in range(len(scene.loads.fixed)):
+        out.append(("fixed", i, support[(fixed_load == i) & fixed & ~held].sum(axis=0)))
+    for i in range(len(scene.loads.grip)):
+        out.append(("grip", i, support[(grip == i) & ~held].sum(axis=0)))
+    for i in range(len(scene.loads.force)):
+        out.append(("force", i, forces[force_owner == i].sum(axis=0)))
+    return tuple({"kind": kind, "index": i, "reaction": [float(c) for c in r] + [0.0] * (3 - len(r))}
+                 for kind, i, r in out)
+
+
 def _nodes(scene: Scene, mesh: Mesh, load, log: Callable[[str], None]) -> tuple[np.ndarray, np.ndarray]:
     try:
         idx, w, dist = load_nodes(mesh, load)

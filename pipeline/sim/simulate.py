@@ -37,7 +37,7 @@ from pipeline.sim.fem import element_matrices, element_stress, shape_gradients
 from pipeline.sim.formation import element_factor, make_formation
 from pipeline.sim.fracture import (Break, nodal_forces, principal_max, select_break, select_breaks, separation_tensor,
                        split_stress, symmetric_eigen)
-from pipeline.sim.anchors import cut_sheet, resolve_loads
+from pipeline.sim.anchors import cut_sheet, load_reactions, resolve_loads
 from pipeline.sim.loads import curve_scales, grip_increment
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
 from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, signed_areas
@@ -205,6 +205,28 @@ def _prescribed_values(state: State, scene: Scene, k: int, held: np.ndarray) -> 
     return values.ravel()
 
 
+def separation_fields(ref: np.ndarray, cur: np.ndarray, tris: np.ndarray, sigma: np.ndarray, thickness: float,
+                      geometry: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, tuple, np.ndarray]:
+    """The criterion's fields from element stresses σ (m, 2, 2) Pa: the separation tensor ζ (n, 2, 2)
+    N of every node (eq. 3–8: tension/compression split, nodal forces with the element volumes,
+    ζ), its `principal_max`, and the area-weighted nodal average of the largest principal stress
+    (n,) Pa. ref, cur: the reference and deformed positions of eq. 6–7; geometry: the reference
+    triangles' `shape_gradients`. Raises StageError when ζ is not finite."""
+    n = len(ref)
+    sigma_eigen = symmetric_eigen(sigma)
+    plus, minus = split_stress(sigma, sigma_eigen)
+    grad, area = geometry
+    volume = area * thickness
+    f_plus, f_minus = nodal_forces(ref, cur, tris, np.stack([plus, minus]), volume, grad)
+    zeta = separation_tensor(tris, f_plus, f_minus, n)
+    zeta_principal = principal_max(zeta)
+    zeta_max = zeta_principal[0]
+    if not np.isfinite(zeta_max).all():
+        raise StageError(f"non-finite separation tensor at {int((~np.isfinite(zeta_max)).sum())} node(s) "
+                         "(the stresses overflow float64)")
+    return zeta, zeta_principal, nodal_average(tris, sigma_eigen[1], area, n)
+
+
 def fracture_candidates(scene: Scene, mesh: Mesh, zeta: np.ndarray, zeta_principal: tuple,
                         factor: np.ndarray | None) -> tuple[Break, ...]:
     """The nodes to break this step, in order (paper §3.2.4, or the length-scaled / fibre /
@@ -238,25 +260,6 @@ def apply_breaks(scene: Scene, breaking: Breaking, candidates: tuple[Break, ...]
     return cracks, done, ids
 
 
-def paper_reactions(scene: Scene, state: State, internal: np.ndarray, forces: np.ndarray, active: np.ndarray,
-                    held: np.ndarray, k: int) -> tuple[dict, ...]:
-    """The step record's loads: per [[loads.fixed]] and [[loads.grip]] entry the reaction (N), the
-    sum of K u over its nodes (the force the support exerts on the sheet, K u = f + R with f = 0
-    there); per [[loads.force]] entry the force applied this step (0 where it acts on a held piece)."""
-    out = []
-    fixed_load = state.fixed_load
-    for i in range(len(scene.loads.fixed)):
-        nodes = (fixed_load == i) & ~held if fixed_load is not None else np.zeros(len(internal), dtype=bool)
-        out.append(("fixed", i, internal[nodes].sum(axis=0)))
-    for i in range(len(scene.loads.grip)):
-        nodes = (state.grip == i) & ~held
-        out.append(("grip", i, internal[nodes].sum(axis=0)))
-    owner = state.force_load if state.force_load is not None else np.arange(len(forces))
-    for i in range(len(scene.loads.force)):
-        out.append(("force", i, forces[(owner == i) & active].sum(axis=0)))
-    return tuple({"kind": kind, "index": i, "reaction": [float(r[0]), float(r[1]), 0.0]} for kind, i, r in out)
-
-
 def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
     """One simulation step k ≥ 1 (pure: returns the new state and what happened). Raises StageError
     (without the step number, which the caller adds) when the solve is singular or gives non-finite
@@ -285,7 +288,11 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
                               values)
     u = u.reshape(n, 2)
     internal = np.bincount(dofs.ravel(), weights=np.einsum("mij,mj->mi", Ke, u.ravel()[dofs]).ravel(), minlength=2 * n)
-    loads = paper_reactions(scene, state, internal.reshape(n, 2), forces, active, held, k)
+    # The step record's reactions: K u at the anchors (K u = f + R with f = 0 there); the forces on
+    # held pieces are not applied, so they count 0.
+    owner = state.force_load if state.force_load is not None else np.arange(len(forces))
+    loads = load_reactions(scene, internal.reshape(n, 2), held, state.fixed, state.fixed_load, state.grip,
+                           forces, np.where(active, owner, -1))
     energy = {"membrane": 0.5 * float(u.ravel() @ internal), "bending": 0.0, "kinetic": 0.0, "gravity": 0.0}
     t1 = time.perf_counter()
     problem = motion_problem(scene, mesh.pos, u, mesh.tris)  # before anything reads the new geometry
@@ -294,18 +301,8 @@ def step(state: State, scene: Scene, k: int) -> tuple[State, StepReport]:
 
     ref, cur = mesh.pos, mesh.pos + u
     sigma = element_stress(ref, mesh.tris, u, mat.youngs_modulus, mat.poisson_ratio, law, factor, geometry)
-    sigma_eigen = symmetric_eigen(sigma)
-    plus, minus = split_stress(sigma, sigma_eigen)
-    grad, area = geometry
-    volume = area * mat.thickness
-    f_plus, f_minus = nodal_forces(ref, cur, mesh.tris, np.stack([plus, minus]), volume, grad)
-    zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
-    zeta_principal = principal_max(zeta)
+    zeta, zeta_principal, sigma_max = separation_fields(ref, cur, mesh.tris, sigma, mat.thickness, geometry)
     zeta_max = zeta_principal[0]
-    if not np.isfinite(zeta_max).all():
-        raise StageError(f"non-finite separation tensor at {int((~np.isfinite(zeta_max)).sum())} node(s) "
-                         "(the stresses overflow float64)")
-    sigma_max = nodal_average(mesh.tris, sigma_eigen[1], area, n)
     moved = mesh.with_(pos=frozen(cur))  # hands the fresh positions over without a copy
     candidates = fracture_candidates(scene, mesh, zeta, zeta_principal, factor)
     t2 = time.perf_counter()  # the criterion over all nodes counts as tensor work; remeshing follows

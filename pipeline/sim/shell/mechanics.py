@@ -29,20 +29,18 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.errors import StageError
 from pipeline.scene import Scene
-from pipeline.sim.anchors import cut_sheet, lumped_areas, resolve_loads
-from pipeline.sim.fem import elasticity_matrix, shape_gradients
+from pipeline.sim.anchors import cut_sheet, load_reactions, lumped_areas, resolve_loads
+from pipeline.sim.fem import elasticity_matrix
 from pipeline.sim.formation import element_factor, make_formation
-from pipeline.sim.fracture import nodal_forces, principal_max, separation_tensor, split_stress, symmetric_eigen
 from pipeline.sim.loads import curve_scales, grip_offsets
 from pipeline.sim.material import orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
 from pipeline.sim.shell.energy import ShellEnergy
-from pipeline.sim.shell.newton import Factorizer, Inertia, _objective, minimize
-from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, nodal_average
+from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
+from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, separation_fields
 
 # A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
 RUNAWAY_DIAGONALS = 1.0e3
@@ -174,23 +172,6 @@ def _held_nodes(state: ShellState) -> tuple[np.ndarray, int]:
     return ~anchored_piece[label], int((~anchored_piece & used).sum())
 
 
-def _reactions(scene: Scene, state: ShellState, support: np.ndarray, k: int,
-               held: np.ndarray) -> tuple[dict, ...]:
-    """The step record's loads: per [[loads.fixed]] / [[loads.grip]] entry the summed support force
-    (N) on its nodes (held pieces excluded), per [[loads.force]] entry the force applied."""
-    out = []
-    for kind, label, entries in (("fixed", state.fixed_load, scene.loads.fixed), ("grip", state.grip, scene.loads.grip)):
-        for i in range(len(entries)):
-            nodes = (label == i) & ~held
-            if kind == "fixed":
-                nodes &= state.fixed
-            out.append((kind, i, support[nodes].sum(axis=0)))
-    scaled = _scaled_forces(scene, state, k)
-    for i in range(len(scene.loads.force)):
-        out.append(("force", i, scaled[state.force_load == i].sum(axis=0)))
-    return tuple({"kind": kind, "index": i, "reaction": [float(c) for c in r]} for kind, i, r in out)
-
-
 def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
     """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
     the step number) when Newton meets a system it cannot solve."""
@@ -246,13 +227,13 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     # Reactions: the force the supports exert on the sheet is ∇Φ at the prescribed nodes (the free
     # dofs' ∇Φ is 0 at the solution: the supports supply what the prescribed ones lack), which
     # includes the inertia and damping of the prescribed nodes' own mass in the last substep.
-    ev = energy.evaluate(q, order=0, project=False)
-    _, grad_phi, _ = _objective(energy, q, f_total, inertia, 1)
-    loads = _reactions(scene, state, grad_phi[:3 * n].reshape(n, 3), k, held)
+    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1)
+    loads = load_reactions(scene, grad_phi[:3 * n].reshape(n, 3), held, state.fixed, state.fixed_load, state.grip,
+                           _scaled_forces(scene, state, k), state.force_load)
     kinetic = 0.5 * float(np.sum(mass[:, None] * v * v))
     x0 = np.column_stack([mesh.rest, np.zeros(n)])
     gravity_potential = -float(np.sum(f_gravity * (x - x0)))
-    energies = {"membrane": ev.parts["membrane"], "bending": ev.parts["bending"], "kinetic": kinetic,
+    energies = {"membrane": parts["membrane"], "bending": parts["bending"], "kinetic": kinetic,
                 "gravity": gravity_potential}
 
     # The paper's criterion on the membrane stress, in rest space.
@@ -260,17 +241,9 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     sigma = np.empty((len(S), 2, 2))
     sigma[:, 0, 0], sigma[:, 1, 1] = S[:, 0], S[:, 1]
     sigma[:, 0, 1] = sigma[:, 1, 0] = S[:, 2]
-    eig = symmetric_eigen(sigma)
-    plus, minus = split_stress(sigma, eig)
-    grad, area = shape_gradients(mesh.rest, mesh.tris)
-    f_plus, f_minus = nodal_forces(mesh.rest, mesh.rest, mesh.tris, np.stack([plus, minus]),
-                                   area * mat.thickness, grad)
-    zeta = separation_tensor(mesh.tris, f_plus, f_minus, n)
-    principal = principal_max(zeta)
+    zeta, principal, sigma_max = separation_fields(mesh.rest, mesh.rest, mesh.tris, sigma, mat.thickness,
+                                                   (energy.grad, energy.area))
     zeta_max = principal[0]
-    if not np.isfinite(zeta_max).all():
-        raise StageError(f"non-finite separation tensor at {int((~np.isfinite(zeta_max)).sum())} node(s)")
-    sigma_max = nodal_average(mesh.tris, eig[1], area, n)
     formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
     candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
     t2 = time.perf_counter()

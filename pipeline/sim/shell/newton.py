@@ -105,8 +105,10 @@ class Factorizer:
         return x
 
 
-def _objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int):
-    """Φ(q) and, for order 2, its gradient and Hessian (sparse, all dofs)."""
+def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int):
+    """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs, PSD-projected) over
+    all dofs, and the elastic energy's parts ({"membrane", "bending"}, J). ∇Φ at the prescribed
+    dofs is the force the supports exert on the sheet."""
     ev = energy.evaluate(q, order=order, project=PROJECTION)
     nx = 3 * energy.n_vertices
     x = q[:nx]
@@ -136,7 +138,7 @@ def _objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int):
                 hess = hess + (inertia.beta / h) * inertia.K_start
     elif order >= 2:
         hess = ev.hess
-    return value, grad, hess
+    return value, grad, hess, ev.parts
 
 
 def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
@@ -156,7 +158,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         return NewtonResult(q, 0, 0.0, True, 0, timing)
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
-        value, grad, hess = _objective(energy, q, f, inertia, 2)
+        value, grad, hess, _ = objective(energy, q, f, inertia, 2)
         g = grad[idx]
         residual = float(np.abs(g).max())
         H = hess[idx][:, idx].tocsc()
@@ -181,7 +183,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         trial = q.copy()
         for _ in range(MAX_HALVINGS):
             trial[idx] = q[idx] + alpha * step
-            v, _, _ = _objective(energy, trial, f, inertia, 0)
+            v, _, _, _ = objective(energy, trial, f, inertia, 0)
             if np.isfinite(v) and v <= value + ARMIJO * alpha * min(slope, 0.0):
                 break
             alpha *= 0.5
@@ -192,7 +194,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         timing["line_search"] += time.perf_counter() - t2
         q = trial
         if _small(alpha * step, is_x, tolerance, element_size):
-            _, grad, _ = _objective(energy, q, f, inertia, 1)
+            _, grad, _, _ = objective(energy, q, f, inertia, 1)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
     return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
 
