@@ -205,8 +205,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
             inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
                               beta=sim.damping_stiffness, K_start=K_start)
-            guess = (x + h * v).ravel()
-            q[:3 * n] = np.where(free[:3 * n], guess, q[:3 * n])
+            q[:3 * n] = np.where(free[:3 * n], inertia.x_hat.ravel(), q[:3 * n])  # start from the predictor
         xq = q[:3 * n].reshape(n, 3)
         pin = state.anchored & ~held
         xq[pin] = target[pin]

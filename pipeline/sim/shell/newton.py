@@ -22,6 +22,7 @@ and the largest edge-dof update times the mean element size is too.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,8 +146,6 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
              tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer) -> NewtonResult:
     """Newton on Φ from q0 (prescribed dofs already at their targets) over the `free` (dofs,) bool
     dofs; see the module docstring. f: (3n,) N applied forces and gravity."""
-    import time
-
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
@@ -188,7 +187,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
                 break
             alpha *= 0.5
         else:
-            trial[idx] = q[idx]  # no decrease found: at the floor of round-off
+            # no decrease found: at the floor of round-off; q stays
             timing["line_search"] += time.perf_counter() - t2
             return NewtonResult(q, it, residual, _small(step, is_x, tolerance, element_size), factorizations, timing)
         timing["line_search"] += time.perf_counter() - t2
