@@ -146,7 +146,7 @@ def bench_render(out: Path, quick: bool) -> dict:
     from .render import frame_stats
 
     scene = load_scene(ROOT / "scenes" / "default.toml")
-    runs = [frame_stats(scene, scene.simulation.steps, out, preview=quick) for _ in range(1 if quick else 3)]
+    runs = [frame_stats(scene, scene.simulation.steps, out, preview=quick, noise=i == 0) for i in range(1 if quick else 3)]
     best = {k: statistics.median(r[k] for r in runs) for k in ("render_s", "outside_s", "samples_per_s",
                                                                   "overhead_percent")}
     return {**runs[0], **best, "preview": quick, "render": _spread([r["render_s"] for r in runs]),
@@ -227,6 +227,8 @@ def markdown(results: dict) -> str:
                   + (" (preview settings)" if ren["preview"] else ""),
                   f"- inside mi.render: {ren['render_s']:.2f} s, {ren['samples_per_s'] / 1e6:.2f} Msamples/s",
                   f"- outside mi.render: {ren['outside_s']:.3f} s = {ren['overhead_percent']:.1f} % of the render time"]
+        if "noise_percent" in ren:
+            lines.append(f"- relative noise on paper pixels (two seeds): {ren['noise_percent']:.2f} %")
     e2e = results.get("end_to_end")
     if e2e:
         lines += ["", "## End to end", "", f"- `{e2e['command']}` on the default scene from a clean build: "
@@ -279,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{results['texture']['step_s']:.3f} s per step", flush=True)
     results["render"] = bench_render(default_out, quick)
     print(f"render: {results['render']['samples_per_s'] / 1e6:.2f} Msamples/s, overhead "
-          f"{results['render']['overhead_percent']:.1f} %", flush=True)
+          f"{results['render']['overhead_percent']:.1f} %"
+          + (f", noise {results['render']['noise_percent']:.2f} %" if "noise_percent" in results["render"] else ""),
+          flush=True)
     if not quick:
         results["end_to_end"] = bench_end_to_end(args.out / "e2e")
         print(f"end to end: make -j2 frames {results['end_to_end']['seconds']:.1f} s", flush=True)

@@ -215,13 +215,37 @@ def mesh_shape(name: str, positions: np.ndarray, faces: np.ndarray, uv: np.ndarr
     return shape
 
 
+# Mitsuba finds a hit's barycentric weights (mesh attributes) from the Gram determinant of the edges
+# at a face's first vertex, |e1|²|e2|² − (e1·e2)², in float32: for a thin triangle whose first vertex
+# sits at a sharp corner that cancels to 0 (NaN attributes; a 52 mm × 0.0125 mm fringe strip did).
+# Each face therefore starts at its corner of largest sine, where the determinant is best
+# conditioned (a right-angled sliver is exact there), and a face whose determinant is still below
+# this fraction of |e1|²|e2|² (every angle within 0.06° of 0 or 180°: it covers nothing) is dropped.
+GRAM_FLOOR = 1e-6
+
+
 def solid_faces(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """`faces` (m, 3) without the triangles whose float32 `positions` (n, 3) (scene units) span no
-    area: Mitsuba's normal of such a triangle is NaN, and it covers nothing."""
+    """`faces` (m, 3) as Mitsuba can shade them from float32 `positions` (n, 3) (scene units): each
+    rotated (winding kept) to start at its corner of largest sine, without the faces whose float32
+    Gram determinant there is below GRAM_FLOOR of its scale (no area to show; NaN in Mitsuba)."""
     p = np.asarray(positions, np.float32)
     f = np.asarray(faces)
-    n = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
-    return f[np.einsum("ij,ij->i", n, n) > np.float32(1e-30)]
+    if len(f) == 0:
+        return f
+    rolled = [np.roll(f, -k, axis=1) for k in range(3)]
+    gram, scale = [], []
+    for g in rolled:
+        e1 = p[g[:, 1]] - p[g[:, 0]]
+        e2 = p[g[:, 2]] - p[g[:, 0]]
+        a11, a22, a12 = (np.einsum("ij,ij->i", e1, e1), np.einsum("ij,ij->i", e2, e2),
+                         np.einsum("ij,ij->i", e1, e2))
+        gram.append(a11 * a22 - a12 * a12)  # float32, as Mitsuba computes it
+        scale.append(a11 * a22)
+    gram, scale = np.stack(gram, 1), np.stack(scale, 1)
+    ratio = np.where(scale > 0, gram / np.where(scale > 0, scale, 1), -1.0)
+    best = np.argmax(ratio, axis=1)
+    out = np.stack(rolled, 1)[np.arange(len(f)), best]
+    return out[ratio[np.arange(len(f)), best] > GRAM_FLOOR]
 
 
 def sheet_pieces(mesh: MeshData) -> np.ndarray:

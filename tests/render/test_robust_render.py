@@ -132,3 +132,34 @@ def test_images_too_small_for_a_test_say_so_instead_of_passing(tmp_path):
         write_exr(tmp_path / name, {c: img[:, :, i] for i, c in enumerate("RGBA")})
     proc = run_cli("render", "diff", tmp_path / "a.exr", tmp_path / "b.exr")
     assert proc.returncode == 1 and "images of 4x3 px are too small" in proc.stdout, proc.stdout
+
+
+def test_a_sliver_starting_at_its_sharp_corner_shades_without_nan(variant):
+    """The 52 mm × 0.0125 mm fringe strip that rendered 45 NaN pixels (farm_heavy): Mitsuba's float32
+    Gram determinant at the sharp corner cancels to 0, so its mesh attributes came out NaN. mesh_shape
+    must start the face at its right angle, where the attribute is the exact linear interpolation."""
+    import mitsuba as mi
+
+    from render.paper import paper_bsdf, register
+
+    mi.set_variant(variant)
+    register()
+    L, h = 52.157623, 0.0125
+    positions = np.array([[-1.0003, 104.6624, 0.0], [-1.0003, 104.6624 - L, 0.0], [-1.0003 + h, 104.6624 - L, 0.0]])
+    faces = np.array([[0, 1, 2]])  # first vertex at the 0.014° corner, as the cut fringe wrote it
+    value = np.array([0.0, 1.0, 2.0])  # a per-vertex attribute: linear over the face
+    shape = assemble.mesh_shape("sliver", positions, faces, np.zeros((3, 2)), paper_bsdf((0.5,) * 3, (0.2,) * 3),
+                                attributes={"vertex_value": value})
+    scene = mi.load_dict({"type": "scene", "sliver": shape})
+    rng = np.random.default_rng(1)
+    s, t = rng.random(4096), rng.random(4096)
+    w1, w2 = np.minimum(s, 1 - t), np.maximum(0.0, t + s - 1)  # barycentric weights of vertices 1, 2 inside
+    target = positions[0] + w1[:, None] * (positions[1] - positions[0]) + w2[:, None] * (positions[2] - positions[0])
+    origin = mi.Point3f(*(target[:, k].astype(np.float32) for k in range(2)), mi.Float(np.full(len(s), 10.0, np.float32)))
+    si = scene.ray_intersect(mi.Ray3f(origin, mi.Vector3f(0.0, 0.0, -1.0)))
+    hit = np.array(si.is_valid())
+    got = np.array(scene.shapes()[0].eval_attribute_1("vertex_value", si))[hit]
+    expect = (w1 * 1.0 + w2 * 2.0)[hit]
+    assert hit.mean() > 0.9
+    assert np.isfinite(got).all()
+    assert np.abs(got - expect).max() < 1e-2  # float32 hit points on a 52 mm edge at 100 mm
