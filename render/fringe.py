@@ -123,33 +123,46 @@ def split_depth(alpha: np.ndarray, texel_size: float, split_width: float) -> np.
 def locate(uv_points: np.ndarray, mesh_uv: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each point (p, 2) the triangle of `faces` (m, 3) in `mesh_uv` (n, 2) that holds it and its
     barycentric weights: (p,) int64, (p, 3) float64. A point outside every triangle (rounding) takes
-    the triangle it is least outside of."""
+    the triangle it is least outside of; of equally good triangles, the first.
+
+    Candidates are the triangles whose u range (± LOCATE_SLACK) holds the point: with the points
+    sorted by u, each triangle's candidates are one contiguous range of ranks, so the candidate list
+    sorts by rank in one merge of sorted runs, and the best triangle per point is a segmented max."""
     tri = mesh_uv[faces]  # (m, 3, 2)
-    umin, umax = tri[:, :, 0].min(axis=1), tri[:, :, 0].max(axis=1)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    inv = np.where(np.abs(det) > 0, 1.0 / np.where(det == 0, 1.0, det), 0.0)
+    # w1 = k1·(u, v) + k1₀, w2 = k2·(u, v) + k2₀ per triangle (0 for a triangle degenerate in uv).
+    k1 = np.stack([c[:, 1] - a[:, 1], a[:, 0] - c[:, 0]], 1) * inv[:, None]
+    k2 = np.stack([a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]], 1) * inv[:, None]
+    k10, k20 = -(k1 * a).sum(1), -(k2 * a).sum(1)
     order = np.argsort(uv_points[:, 0], kind="stable")
     us = uv_points[order, 0]
-    lo = np.searchsorted(us, umin - LOCATE_SLACK, side="left")
-    hi = np.searchsorted(us, umax + LOCATE_SLACK, side="right")
+    lo = np.searchsorted(us, tri[:, :, 0].min(axis=1) - LOCATE_SLACK, side="left")
+    hi = np.searchsorted(us, tri[:, :, 0].max(axis=1) + LOCATE_SLACK, side="right")
     counts = hi - lo
     t_of = np.repeat(np.arange(len(faces)), counts)
-    starts = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
-    p_of = order[np.arange(len(t_of)) + starts]
-    a, b, c = tri[t_of, 0], tri[t_of, 1], tri[t_of, 2]
-    q = uv_points[p_of]
-    det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-    det = np.where(np.abs(det) > 0, det, np.inf)
-    w1 = ((q[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (q[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) / det
-    w2 = ((b[:, 0] - a[:, 0]) * (q[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (q[:, 0] - a[:, 0])) / det
-    w = np.stack([1.0 - w1 - w2, w1, w2], axis=1)
-    score = w.min(axis=1)
-    best = np.lexsort((-score, p_of))  # per point, best score first
-    first = np.ones(len(best), bool)
-    first[1:] = p_of[best][1:] != p_of[best][:-1]
-    pick = best[first]
+    rank = np.arange(len(t_of)) + np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+    by_rank = np.argsort(rank, kind="stable")  # merges the triangles' sorted runs; ties keep triangle order
+    t_of, rank = t_of[by_rank], rank[by_rank]
     tri_of = np.zeros(len(uv_points), np.int64)
     bary = np.tile([1.0, 0.0, 0.0], (len(uv_points), 1))
-    tri_of[p_of[pick]] = t_of[pick]
-    bary[p_of[pick]] = w[pick]
+    if len(rank) == 0:
+        return tri_of, bary
+    q = uv_points[order[rank]]
+    w1 = k1[t_of, 0] * q[:, 0] + k1[t_of, 1] * q[:, 1] + k10[t_of]
+    w2 = k2[t_of, 0] * q[:, 0] + k2[t_of, 1] * q[:, 1] + k20[t_of]
+    w = np.stack([1.0 - w1 - w2, w1, w2], axis=1)
+    score = np.where(inv[t_of] != 0, w.min(axis=1), -np.inf)
+    new_point = np.concatenate([[True], rank[1:] != rank[:-1]])
+    group = np.cumsum(new_point) - 1
+    best = np.maximum.reduceat(score, np.flatnonzero(new_point))
+    # Per point, the first candidate that reaches its best score.
+    pick = np.flatnonzero(score == best[group])
+    pick = pick[np.concatenate([[True], group[pick][1:] != group[pick][:-1]])]
+    points = order[rank[pick]]
+    tri_of[points] = t_of[pick]
+    bary[points] = w[pick]
     return tri_of, bary
 
 

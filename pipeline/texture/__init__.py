@@ -15,7 +15,7 @@ How the two edges of a crack tile exactly (the design choice, issue 3):
   grows): the outline λ = o(s), a 5-octave turbulence profile (paper eq. 9), bounded to
   |o| < OUTLINE_AMPLITUDE·w; fibre strands, a second turbulence stretched FIBRE_STRETCH times along
   the edge normal, push the outline back and forth within FIBRE_WINDOW·w of it, scaled by
-  `fibre_amount`; a soft step of EDGE_SOFT_TEXELS texels makes α fractional on thin strands. Side 0's
+  `fibre_amount`; each strand leans, curls and reaches its own length (`edge.strand_coordinate`); a soft step of EDGE_SOFT_TEXELS texels makes α fractional on thin strands. Side 0's
   α is that field A(s, λ), side 1's is 1 − A at the same rest point, so α₀ + α₁ = 1 on every
   texel (up to one float32 rounding) and at zero gap the two ribbons cover the band exactly once.
   Both are 0 outside the sheet rectangle, and where the band overlaps the band of an older crack (at

@@ -122,7 +122,8 @@ def bake_crack(crack: CrackLine, mesh: StepMesh, scene: Scene, taken: shapely.Ge
     grid = texel_grid(float(crack.s[0]), float(crack.s[-1]), tex.texel_size, tex.fringe_width)
     s, lam = grid.s_centres(), grid.lambda_rows()
     outline_table, fibre_table = crack_tables(scene, crack.id)
-    A = edge_alpha(outline_profile(s, outline_table, tex), fibre_field(s, lam, fibre_table, tex), lam, tex)
+    strands, length = fibre_field(s, lam, fibre_table, tex)
+    A = edge_alpha(outline_profile(s, outline_table, tex), strands, lam, tex, length)
     inside = texel_mask(grid, crack.s, lower, upper, size, taken)
     alpha_lambda = {0: np.where(inside, A, np.float32(0)), 1: np.where(inside, np.float32(1) - A, np.float32(0))}
     s0, s1 = grid.s_range

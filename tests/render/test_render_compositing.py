@@ -201,3 +201,37 @@ def test_default_camera_frames_the_shot_bounds_when_the_manifest_has_them():
     np.testing.assert_allclose(box.target, (0.1485, 0.105, 0.01), rtol=1e-12)
     assert box.origin[2] - box.target[2] == framing_distance(scene, 64, 48, bounds)
     assert box.origin[2] - box.target[2] > flat.origin[2] + 0.03  # frames the taller, deeper box
+
+
+def test_locate_finds_the_triangle_a_literal_loop_finds():
+    """fringe.locate (sorted-run merge and segmented max) against a loop over every triangle and
+    point: same triangle wherever a point lies strictly inside one, weights that rebuild the point
+    (1e-12), and points outside every triangle take the least-outside one."""
+    from render.fringe import locate
+
+    rng = np.random.default_rng(3)
+    # A ribbon-like strip: joints at increasing u with jittered miters, two triangles per quad.
+    n = 12
+    u0 = np.sort(rng.random(n)) + np.arange(n)
+    u1 = u0 + rng.uniform(-0.3, 0.3, n)
+    uv = np.stack([np.stack([u0, np.zeros(n)], 1), np.stack([u1, np.ones(n)], 1)], 1).reshape(-1, 2)
+    i = np.arange(n - 1)
+    faces = np.concatenate([np.stack([2 * i, 2 * i + 2, 2 * i + 3], 1), np.stack([2 * i, 2 * i + 3, 2 * i + 1], 1)])
+    points = np.concatenate([rng.uniform([0, 0], [n, 1], (2000, 2)), [[-5.0, 0.5]]])
+    tri_of, bary = locate(points, uv, faces)
+    for k, q in enumerate(points):
+        scores = []
+        for a, b, c in uv[faces]:
+            det = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+            w1 = ((q[0] - a[0]) * (c[1] - a[1]) - (q[1] - a[1]) * (c[0] - a[0])) / det
+            w2 = ((b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])) / det
+            scores.append(min(1 - w1 - w2, w1, w2))
+        scores = np.array(scores)
+        in_u_range = (uv[faces][:, :, 0].min(1) - 1e-7 <= q[0]) & (q[0] <= uv[faces][:, :, 0].max(1) + 1e-7)
+        if not in_u_range.any():
+            assert tri_of[k] == 0 and np.array_equal(bary[k], [1.0, 0.0, 0.0])
+            continue
+        scores[~in_u_range] = -np.inf
+        assert tri_of[k] == int(np.argmax(scores))
+        if scores.max() > 0:
+            assert np.abs(bary[k] @ uv[faces[tri_of[k]]] - q).max() < 1e-12
