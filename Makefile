@@ -118,10 +118,12 @@ FARM_FLAGS = $(if $(PARTITION),--partition $(PARTITION)) $(if $(TIME_LIMIT),--ti
 farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION TIME_LIMIT CPUS_PER_TASK MEM RETRIES TIMEOUT WAIT=0)
 	$(PY) -m farm run $(SCENE) --engine $(ENGINE) --out $(OUT) $(FARM_FLAGS)
 
-# --- README previews: contact sheets of the example scenes ---------------------------------------
-PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break
+# --- README previews: contact sheets of the example scenes, stills of the shots -----------------
+PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull
 PREVIEW_EVERY  := 5
-previews: $(VENV)/.installed ## docs/previews/<scene>.png: contact sheets of the example scenes (every 5th step, preview quality)
+# scene:step, rendered at the scene's own (full) settings
+STILL_SHOTS    := closeup:12 backlit:40
+previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example scenes (every 5th step, preview quality), stills of the shots
 	@set -e; mkdir -p docs/previews; for s in $(PREVIEW_SCENES); do \
 	  out=build/previews/$$s; rm -rf $$out; \
 	  $(PY) -m pipeline simulate scenes/$$s.toml --out $$out > /dev/null; \
@@ -131,6 +133,14 @@ previews: $(VENV)/.installed ## docs/previews/<scene>.png: contact sheets of the
 	  done; \
 	  $(PY) -m render preview scenes/$$s.toml --out $$out > /dev/null; \
 	  cp $$out/preview/contact_sheet.png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \
+	done
+	@set -e; for shot in $(STILL_SHOTS); do \
+	  s=$${shot%%:*}; k=$${shot##*:}; out=build/previews/$$s; rm -rf $$out; \
+	  $(PY) -m pipeline simulate scenes/$$s.toml --out $$out > /dev/null; \
+	  $(PY) -m pipeline texture scenes/$$s.toml --step $$k --out $$out > /dev/null; \
+	  $(PY) -m render frame scenes/$$s.toml --step $$k --out $$out > /dev/null; \
+	  $(PY) -m render preview scenes/$$s.toml --out $$out > /dev/null; \
+	  cp $$out/preview/frame_$$(printf %04d $$k).png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \
 	done
 
 bench: $(VENV)/.installed ## measure every stage: build/bench/results.{json,md} (QUICK=1: reduced set)

@@ -124,7 +124,8 @@ SIMULATION_KEYS = (
         choices=("auto", "splu", "cholmod", "pcg")),
     Key("mechanics", "str", "paper", "", "\"paper\": the paper's 2D linear step applied for good (Sato et al.); "
         "\"shell\": a geometrically nonlinear thin shell in 3D (St. Venant–Kirchhoff membrane, Kirchhoff–Love "
-        "bending, gravity, time), tearing by the same criterion on its membrane stress (README \"Shell mechanics\")",
+        "bending, gravity, time), tearing by the same criterion on the worse of its two faces' stress, "
+        "membrane ± bending (README \"Shell mechanics\")",
         choices=("paper", "shell")),
     Key("integrator", "str", "implicit_euler", "", "shell only: \"implicit_euler\": each step is one frame of "
         "`time_step` seconds in `substeps` implicit Euler substeps (Newton on the incremental potential); "
