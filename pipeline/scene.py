@@ -124,8 +124,8 @@ SIMULATION_KEYS = (
         choices=("auto", "splu", "cholmod", "pcg")),
     Key("mechanics", "str", "paper", "", "\"paper\": the paper's 2D linear step applied for good (Sato et al.); "
         "\"shell\": a geometrically nonlinear thin shell in 3D (St. Venant–Kirchhoff membrane, Kirchhoff–Love "
-        "bending, gravity, time), tearing by the same criterion on the worse of its two faces' stress, "
-        "membrane ± bending (README \"Shell mechanics\")",
+        "bending, gravity, time), tearing by the same criterion on its membrane stress or its faces' "
+        "(`fracture_stress`; README \"Shell mechanics\")",
         choices=("paper", "shell")),
     Key("integrator", "str", "implicit_euler", "", "shell only: \"implicit_euler\": each step is one frame of "
         "`time_step` seconds in `substeps` implicit Euler substeps (Newton on the incremental potential); "
@@ -146,6 +146,10 @@ SIMULATION_KEYS = (
         "0 < newton_tolerance ≤ 1", shell_only=True),
     Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations per substep (the log and the step "
         "record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",
+        shell_only=True),
+    Key("fracture_stress", "str", "membrane", "", "shell only: the stress the fracture criterion reads: "
+        "\"membrane\" (second Piola–Kirchhoff, rest frame) or \"faces\": the worse of the sheet's two faces, "
+        "σ_m ∓ 6 M / t² (membrane ± bending; README \"Shell mechanics\")", choices=("membrane", "faces"),
         shell_only=True),
 )
 

@@ -14,10 +14,11 @@ newton); with `"static"` `substeps` equilibrium solves (continuation) under the 
 linearly from step k − 1's to step k's. Loads: fixed nodes stay at their rest position (lifted to
 z = 0), a grip's nodes at rest + its offset (its displacements summed, or its path), forces (vec3)
 times their load curve, and gravity ρ t g on the lumped rest area of every node. After the frame
-the paper's criterion runs on the stress of the sheet's two faces, σ_m ∓ 6 M / t² (σ_m the
-membrane's second Piola–Kirchhoff stress, M the bending moment, rest frame; `face_stresses`): the
-separation tensor of eq. 3–8 from each face's tension/compression split, each node taking the
-worse face, the breaking node(s) and their direction in rest space, then the same remesher.
+the paper's criterion runs on the membrane's second Piola–Kirchhoff stress σ_m (rest frame) or,
+with `fracture_stress = "faces"`, on the stress of the sheet's two faces σ_m ∓ 6 M / t² (M the
+bending moment; `face_stresses`), each node taking the worse face: the separation tensor of eq.
+3–8 from the tension/compression split, the breaking node(s) and their direction in rest space,
+then the same remesher.
 
 Torn pieces without an anchor fall and swing (implicit Euler). With `"static"` such pieces would
 have no equilibrium: they are held where they are (all their dofs prescribed) and the log says so.
@@ -173,18 +174,26 @@ def _held_nodes(state: ShellState) -> tuple[np.ndarray, int]:
     return ~anchored_piece[label], int((~anchored_piece & used).sum())
 
 
+def membrane_stress(energy: ShellEnergy, x: np.ndarray) -> np.ndarray:
+    """(m, 2, 2) Pa: the membrane's second Piola–Kirchhoff stress in the rest frame."""
+    S = energy.membrane_stress(x)
+    sigma = np.empty((len(S), 2, 2))
+    sigma[:, 0, 0], sigma[:, 1, 1] = S[:, 0], S[:, 1]
+    sigma[:, 0, 1] = sigma[:, 1, 0] = S[:, 2]
+    return sigma
+
+
 def face_stresses(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickness: float) -> np.ndarray:
     """(2, m, 2, 2) Pa: the rest-frame stress on the sheet's two faces, σ_m ∓ 6 M / t² (index 0: the
     face on the side of the counter-clockwise normal, 1: the other), σ_m the membrane's second
     Piola–Kirchhoff stress and M = D_b κ the bending moment per unit length. A sheet bent with
     κ = +∇∇w > 0 (curving towards its normal) is compressed on that face: σ = ∓E t κ / 2 for ν = 0."""
-    S = energy.membrane_stress(x)
-    bend = 6.0 * energy.bending_moment(q) / thickness**2
-    out = np.empty((2, len(S), 2, 2))
-    for face, v in enumerate((S - bend, S + bend)):
-        out[face, :, 0, 0], out[face, :, 1, 1] = v[:, 0], v[:, 1]
-        out[face, :, 0, 1] = out[face, :, 1, 0] = v[:, 2]
-    return out
+    M = 6.0 * energy.bending_moment(q) / thickness**2
+    bend = np.empty((len(M), 2, 2))
+    bend[:, 0, 0], bend[:, 1, 1] = M[:, 0], M[:, 1]
+    bend[:, 0, 1] = bend[:, 1, 0] = M[:, 2]
+    sigma = membrane_stress(energy, x)
+    return np.stack([sigma - bend, sigma + bend])
 
 
 def worse_face_fields(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickness: float) -> tuple:
@@ -264,8 +273,12 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     energies = {"membrane": parts["membrane"], "bending": parts["bending"], "kinetic": kinetic,
                 "gravity": gravity_potential}
 
-    # The paper's criterion in rest space on the worse of the sheet's two faces.
-    zeta, principal, sigma_max = worse_face_fields(energy, q, x, mat.thickness)
+    # The paper's criterion in rest space on the membrane stress or the worse of the sheet's faces.
+    if sim.fracture_stress == "faces":
+        zeta, principal, sigma_max = worse_face_fields(energy, q, x, mat.thickness)
+    else:
+        zeta, principal, sigma_max = separation_fields(mesh.rest, mesh.rest, mesh.tris, membrane_stress(energy, x),
+                                                       mat.thickness, (energy.grad, energy.area))
     zeta_max = principal[0]
     formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
     candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))

@@ -1,6 +1,6 @@
 """The shell's fracture criterion on the sheet's two faces (issue 14): σ = σ_m ∓ 6 M / t² against
-the analytic surface stress of a rolled sheet, and, under in-plane loads only, exactly the
-membrane criterion's cracks."""
+the analytic surface stress of a rolled sheet, and, under in-plane loads only, the membrane
+criterion's cracks (`[simulation] fracture_stress = "faces"` against `"membrane"`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -63,25 +63,19 @@ def _in_plane_tear() -> dict:
     }
 
 
-def _cracks() -> list:
-    steps = list(simulate(parse_scene(_in_plane_tear(), "faces_in_plane")))
+def _cracks(fracture_stress: str) -> list:
+    doc = _in_plane_tear()
+    doc["simulation"]["fracture_stress"] = fracture_stress
+    steps = list(simulate(parse_scene(doc, f"in_plane_{fracture_stress}")))
     assert np.abs(steps[-1].state.x[:, 2]).max() < 1e-9  # in-plane loads keep the sheet flat (round-off)
     return [(s.index, [(b.node, b.eigenvalue, *b.direction) for b in s.report.breaks]) for s in steps]
 
 
-def test_in_plane_loads_give_the_membrane_criterions_cracks(monkeypatch):
-    faces = _cracks()
+def test_in_plane_loads_give_the_membrane_criterions_cracks():
+    faces = _cracks("faces")
     assert sum(len(b) for _, b in faces) > 0  # it does tear
 
-    def membrane_only(energy, q, x, thickness):
-        S = energy.membrane_stress(x)
-        sigma = np.empty((len(S), 2, 2))
-        sigma[:, 0, 0], sigma[:, 1, 1] = S[:, 0], S[:, 1]
-        sigma[:, 0, 1] = sigma[:, 1, 0] = S[:, 2]
-        return np.stack([sigma, sigma])
-
-    monkeypatch.setattr(mech, "face_stresses", membrane_only)
-    membrane = _cracks()
+    membrane = _cracks("membrane")
     nodes = [[(k, [b[0] for b in breaks]) for k, breaks in run] for run in (membrane, faces)]
     assert nodes[0] == nodes[1]
     assert np.allclose([b[1:] for _, br in membrane for b in br], [b[1:] for _, br in faces for b in br], rtol=1e-6)
