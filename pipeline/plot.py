@@ -85,7 +85,8 @@ def plot(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> l
             disp = np.linalg.norm(table[:, [col[f"grip{g}_{c}"] for c in ("dx", "dy", "dz")]], axis=1)
             ax.plot(disp * 1e3, force, label=f"[[loads.grip]][{g}] against its displacement")
         elif grips == 0:
-            ax.plot(table[:, 0], force, label=f"[[loads.{entry['kind']}]][{entry['index'] + 1}]")
+            name = "ground" if entry["kind"] == "ground" else f"[[loads.{entry['kind']}]][{entry['index'] + 1}]"
+            ax.plot(table[:, 0], force, label=name)
     ax.set_xlabel("grip displacement (mm)" if grips else "step")
     ax.set_ylabel("reaction force |R| (N)")
     ax.set_title(f"{scene.name}: reaction forces")
@@ -98,8 +99,10 @@ def plot(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> l
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
     timed = not np.isnan(table[:, 1]).all()
     x = table[:, 1] if timed else table[:, 0]
-    for key in ("membrane", "bending", "kinetic", "gravity"):
-        ax.plot(x, [rec["energy"][key] for rec in records], label=key)
+    keys = ("membrane", "bending", "kinetic", "gravity")
+    keys += ("contact",) if any("contact" in rec["energy"] for rec in records) else ()
+    for key in keys:
+        ax.plot(x, [rec["energy"].get(key, 0.0) for rec in records], label=key)
     ax.plot(x, [sum(rec["energy"].values()) for rec in records], "k--", label="total")
     ax.set_xlabel("time (s)" if timed else "step")
     ax.set_ylabel("energy (J)")

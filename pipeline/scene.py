@@ -43,6 +43,7 @@ class Key:
     expected: str = ""  # what the check wants, for the error message
     choices: tuple[str, ...] = ()
     optional: bool = False  # default None means "derived" (documented in doc)
+    absent: str = "derived"  # the key table's default column for an optional key left out
     shell_only: bool = False  # only `[simulation] mechanics = "shell"` reads it: an error with "paper"
 
 
@@ -146,6 +147,10 @@ SIMULATION_KEYS = (
         "0 < newton_tolerance ≤ 1", shell_only=True),
     Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations per substep (the log and the step "
         "record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",
+        shell_only=True),
+    Key("ground", "float", None, "m", "shell only: height of a ground plane z = ground that the sheet cannot pass "
+        "through (a barrier within one sheet thickness of it; README \"Shell mechanics\")",
+        lambda v: v < 0.0, "ground < 0 (below the sheet at z = 0)", optional=True, absent="none",
         shell_only=True),
     Key("fracture_stress", "str", "membrane", "", "shell only: the stress the fracture criterion reads: "
         "\"membrane\" (second Piola–Kirchhoff, rest frame) or \"faces\": the worse of the sheet's two faces, "
@@ -741,7 +746,7 @@ def key_table_markdown() -> str:
     rows = ["| key | type | default | unit | meaning |", "|---|---|---|---|---|"]
     for section, keys in SECTIONS.items():
         for k in keys:
-            default = "derived" if k.default is None else _fmt(k.default)
+            default = k.absent if k.default is None else _fmt(k.default)
             allowed = f" Allowed: {k.expected}." if k.expected else ""
             rows.append(f"| `[{section}] {k.name}` | {k.kind} | `{default}` | {k.unit} | {k.doc}.{allowed} |")
     rows.append("| `[[sheet.cuts]] points` | list of [x, y] | (no cuts) | m | a pre-cut slit: the rest mesh is cut "

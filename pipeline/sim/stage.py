@@ -133,7 +133,8 @@ def step_record(scene: Scene, s: Step) -> dict:
     residual of every substep (empty for the paper's linear solve)."""
     sim = scene.simulation
     r = s.report
-    energy = {k: float(r.energy.get(k, 0.0)) for k in ("membrane", "bending", "kinetic", "gravity")}
+    keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if _has_ground(scene) else ())
+    energy = {k: float(r.energy.get(k, 0.0)) for k in keys}
     record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}
     if sim.mechanics == "shell":
         record["time"] = s.index * sim.time_step if sim.integrator == "implicit_euler" else None
@@ -142,9 +143,14 @@ def step_record(scene: Scene, s: Step) -> dict:
     return record
 
 
+def _has_ground(scene: Scene) -> bool:
+    return scene.simulation.mechanics == "shell" and scene.simulation.ground is not None
+
+
 def zero_loads(scene: Scene) -> list[dict]:
-    """The step record's loads of the unloaded sheet (step 0): every reaction 0."""
-    kinds = (("fixed", scene.loads.fixed), ("grip", scene.loads.grip), ("force", scene.loads.force))
+    """The step record's loads of the unloaded sheet (step 0): every reaction 0 (the ground's too)."""
+    kinds = (("fixed", scene.loads.fixed), ("grip", scene.loads.grip), ("force", scene.loads.force),
+             ("ground", (None,) if _has_ground(scene) else ()))
     return [{"kind": kind, "index": i, "reaction": [0.0, 0.0, 0.0]} for kind, entries in kinds for i in range(len(entries))]
 
 

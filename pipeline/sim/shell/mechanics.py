@@ -40,6 +40,7 @@ from pipeline.sim.material import orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
+from pipeline.sim.shell.contact import ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
 from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, separation_fields
@@ -234,6 +235,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     q = np.concatenate([x.ravel(), state.phi])
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
+    ground = ground_for(sim.ground, mat.thickness, mass, np.asarray(sim.gravity, np.float64), ~prescribed_nodes)
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, before + s * (after - before))
@@ -243,12 +245,15 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
             inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
                               beta=sim.damping_stiffness, K_start=K_start)
-            q[:3 * n] = np.where(free[:3 * n], inertia.x_hat.ravel(), q[:3 * n])  # start from the predictor
+            start = inertia.x_hat
+            if ground is not None:  # a predictor point at or below the ground starts where it was
+                start = np.where((ground.distance(start) <= 0.5 * ground.dhat)[:, None], x, start)
+            q[:3 * n] = np.where(free[:3 * n], start.ravel(), q[:3 * n])  # start from the predictor
         xq = q[:3 * n].reshape(n, 3)
         pin = state.anchored & ~held
         xq[pin] = target[pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
-                          element_size, factorizer)
+                          element_size, factorizer, ground)
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
@@ -264,7 +269,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     # Reactions: the force the supports exert on the sheet is ∇Φ at the prescribed nodes (the free
     # dofs' ∇Φ is 0 at the solution: the supports supply what the prescribed ones lack), which
     # includes the inertia and damping of the prescribed nodes' own mass in the last substep.
-    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1)
+    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1, ground)
     loads = load_reactions(scene, grad_phi[:3 * n].reshape(n, 3), held, state.fixed, state.fixed_load, state.grip,
                            _scaled_forces(scene, state, k), state.force_load)
     kinetic = 0.5 * float(np.sum(mass[:, None] * v * v))
@@ -272,6 +277,10 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     gravity_potential = -float(np.sum(f_gravity * (x - x0)))
     energies = {"membrane": parts["membrane"], "bending": parts["bending"], "kinetic": kinetic,
                 "gravity": gravity_potential}
+    if ground is not None:
+        energies["contact"] = parts["contact"]
+        loads = loads + ({"kind": "ground", "index": 0,
+                          "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
     # The paper's criterion in rest space on the membrane stress or the worse of the sheet's faces.
     if sim.fracture_stress == "faces":

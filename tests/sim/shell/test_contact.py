@@ -1,0 +1,132 @@
+"""The shell's ground plane (`[simulation] ground`, pipeline.sim.shell.contact): the barrier's
+derivatives against finite differences, a line search that never crosses the plane, a dropped sheet
+resting on the ground that carries exactly its weight, a sagging strip caught by the ground (and
+passing through the same height without it), force balance, and the scene key's errors."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import parse_scene
+from pipeline.scene import SceneError
+from pipeline.sim.shell.contact import Ground, ground_for
+from pipeline.sim.stage import simulate
+
+E, NU, T, RHO, G = 4.0e9, 0.3, 1.0e-4, 800.0, 9.81
+
+
+def _ground(n: int, rng: np.random.Generator) -> tuple[Ground, np.ndarray]:
+    ground = Ground(height=-0.01, dhat=1e-4, stiffness=rng.uniform(1.0, 2.0, n), active=rng.random(n) < 0.8)
+    x = rng.normal(size=(n, 3)) * 1e-3
+    x[:, 2] = -0.01 + rng.uniform(1e-6, 2e-4, n)  # half of them inside the contact distance
+    return ground, x
+
+
+def test_barrier_gradient_and_hessian_match_finite_differences():
+    rng = np.random.default_rng(4)
+    ground, x = _ground(200, rng)
+    g, H = ground.derivatives(x)
+    eps = 1e-10
+    for i in np.flatnonzero(ground.active & (ground.distance(x) < ground.dhat))[:40]:
+        d = ground.distance(x)[i]
+        h = min(eps, 1e-3 * d)
+        xp, xm = x.copy(), x.copy()
+        xp[i, 2] += h
+        xm[i, 2] -= h
+        fd = (ground.energy(xp) - ground.energy(xm)) / (2 * h)
+        assert fd == pytest.approx(g[i], rel=1e-5, abs=1e-12)
+        fd2 = (ground.derivatives(xp)[0][i] - ground.derivatives(xm)[0][i]) / (2 * h)
+        assert fd2 == pytest.approx(H[i], rel=1e-5)
+    assert (H >= 0).all()  # convex
+    far = ground.distance(x) >= ground.dhat
+    assert (g[far] == 0).all() and (H[far] == 0).all() and (g[~ground.active] == 0).all()
+    # C² at the contact distance: b, b', b'' all vanish there
+    at = x.copy()
+    at[:, 2] = ground.height + ground.dhat * (1 - 1e-9)
+    gd, Hd = ground.derivatives(at)
+    assert np.abs(gd).max() < 1e-12 and np.abs(Hd).max() < 1e-6
+
+
+def test_no_line_search_step_crosses_the_ground():
+    rng = np.random.default_rng(5)
+    ground, x = _ground(500, rng)
+    dx = rng.normal(size=x.shape) * 1e-3
+    alpha = ground.max_step(x, dx)
+    assert 0 < alpha <= 1
+    d0, d1 = ground.distance(x), ground.distance(x + alpha * dx)
+    a = ground.active
+    assert (d1[a] >= (1 - 0.9) * d0[a] - 1e-18).all()
+    assert np.isfinite(ground.energy(x + alpha * dx))
+
+
+def _sheet(doc_simulation: dict, **sheet) -> dict:
+    return {"sheet": {"width": 0.05, "height": 0.05, "resolution": 6, **sheet},
+            "material": {"youngs_modulus": E, "poisson_ratio": NU, "thickness": T, "density": RHO},
+            "simulation": {"mechanics": "shell", **doc_simulation}}
+
+
+def test_a_dropped_sheet_never_passes_the_ground_and_rests_carrying_its_weight():
+    """Falls 5 mm (free fall would take it 8.5 mm in the first frame), lands, rests within one
+    thickness above the plane; at rest the ground's reaction is the sheet's weight (to 1e-6)."""
+    doc = _sheet({"ground": -0.005, "steps": 6, "substeps": 4, "damping_mass": 5.0})
+    steps = list(simulate(parse_scene(doc, "drop")))
+    for s in steps:
+        assert s.state.x[:, 2].min() > -0.005
+    last = steps[-1]
+    above = last.state.x[:, 2] + 0.005
+    assert (above > 0).all() and (above <= T).all()
+    (reaction,) = [r["reaction"] for r in last.report.loads if r["kind"] == "ground"]
+    weight = RHO * T * 0.05 * 0.05 * G
+    assert reaction[2] == pytest.approx(weight, rel=1e-6)
+    assert abs(reaction[0]) < 1e-12 and abs(reaction[1]) < 1e-12
+    assert last.report.energy["contact"] > 0
+
+
+def _strip(ground: float | None) -> list:
+    """A 0.1 × 0.02 m strip clamped at x ≤ 5 mm sagging under gravity (static: tip ≈ 29 mm down)."""
+    sim = {"integrator": "static", "steps": 2, "substeps": 4}
+    if ground is not None:
+        sim["ground"] = ground
+    doc = {"sheet": {"width": 0.1, "height": 0.02, "resolution": 20},
+           "material": {"youngs_modulus": E, "poisson_ratio": 0.0, "thickness": T, "density": RHO},
+           "loads": {"fixed": [{"box": [[0.0, 0.0], [0.005, 0.02]]}]},
+           "simulation": {"mechanics": "shell", **sim}}
+    return list(simulate(parse_scene(doc, "strip")))
+
+
+def test_a_sagging_strip_is_caught_by_the_ground_and_the_forces_balance():
+    free = _strip(None)[-1]
+    assert free.state.x[:, 2].min() < -0.02  # without the ground it sags through z = −0.01
+    steps = _strip(-0.01)
+    for s in steps:
+        assert s.state.x[:, 2].min() > -0.01
+    last = steps[-1]
+    touching = last.state.x[:, 2] + 0.01 < T
+    assert touching.sum() >= 3  # the tip lies on the ground
+    loads = {r["kind"]: np.array(r["reaction"]) for r in last.report.loads}
+    weight = RHO * T * 0.1 * 0.02 * G
+    assert loads["ground"][2] > 0.05 * weight
+    assert loads["fixed"][2] + loads["ground"][2] == pytest.approx(weight, rel=1e-5)
+
+
+def test_contact_is_deterministic():
+    doc = _sheet({"ground": -0.005, "steps": 2, "substeps": 2})
+    a = [s.state.x.tobytes() for s in simulate(parse_scene(doc, "drop"))]
+    b = [s.state.x.tobytes() for s in simulate(parse_scene(doc, "drop"))]
+    assert a == b
+
+
+def test_ground_errors_name_the_key():
+    with pytest.raises(SceneError, match=r"\[simulation\]\.ground"):
+        parse_scene(_sheet({"ground": 0.0}), "bad")
+    paper = {"sheet": {"width": 0.1, "height": 0.1, "resolution": 4},
+             "loads": {"fixed": [{"at": [0.0, 0.0]}, {"at": [0.1, 0.0]}]}, "simulation": {"ground": -0.01}}
+    with pytest.raises(SceneError, match=r"\[simulation\]\.ground: only the shell"):
+        parse_scene(paper, "bad")
+
+
+def test_ground_for_is_none_without_the_key_and_scales_with_the_weight():
+    mass = np.array([1e-6, 2e-6])
+    assert ground_for(None, T, mass, np.array([0, 0, -G]), np.ones(2, bool)) is None
+    g = ground_for(-0.01, T, mass, np.array([0, 0, -G]), np.ones(2, bool))
+    assert g.dhat == T and g.stiffness[1] == pytest.approx(2 * g.stiffness[0])
