@@ -49,7 +49,7 @@ setup-python: $(VENV)/.installed ## the Python package and its dependencies, edi
 # PIP_CONSTRAINT also pins what the editable build itself installs. The lock used is kept beside
 # the stamp, for the test that checks the installed versions against it.
 LOCK        := requirements.lock
-EXTRAS      := test,fast,plot,denoise
+EXTRAS      := test,fast,plot,denoise,contact
 LOCK_EXTRAS := test,fast,plot,denoise,contact
 $(VENV)/.installed: pyproject.toml $(LOCK)
 	python3 -m venv $(VENV)

@@ -152,6 +152,9 @@ SIMULATION_KEYS = (
         "through (a barrier within one sheet thickness of it; README \"Shell mechanics\")",
         lambda v: v < 0.0, "ground < 0 (below the sheet at z = 0)", optional=True, absent="none",
         shell_only=True),
+    Key("contact", "bool", False, "", "shell only: the sheet's torn pieces and folds do not pass through each other "
+        "(IPC barrier and continuous collision detection, ipctk; primitives within 1.5 element sizes of each other "
+        "in rest space are not tested; README \"Shell mechanics\")", shell_only=True),
     Key("fracture_stress", "str", "membrane", "", "shell only: the stress the fracture criterion reads: "
         "\"membrane\" (second Piola–Kirchhoff, rest frame) or \"faces\": the worse of the sheet's two faces, "
         "σ_m ∓ 6 M / t² (membrane ± bending; README \"Shell mechanics\")", choices=("membrane", "faces"),

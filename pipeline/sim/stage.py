@@ -133,7 +133,8 @@ def step_record(scene: Scene, s: Step) -> dict:
     residual of every substep (empty for the paper's linear solve)."""
     sim = scene.simulation
     r = s.report
-    keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if _has_ground(scene) else ())
+    contact = scene.simulation.mechanics == "shell" and (scene.simulation.ground is not None or scene.simulation.contact)
+    keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if contact else ())
     energy = {k: float(r.energy.get(k, 0.0)) for k in keys}
     record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}
     if sim.mechanics == "shell":

@@ -70,6 +70,24 @@ class Ground:
             return 1.0
         return float(min(1.0, np.min(STEP_FRACTION * d[down] / -dx[down, 2])))
 
+    def terms(self, x: np.ndarray, order: int):
+        """(energy, (3n,) gradient or None, (3n, 3n) sparse Hessian or None) at x (n, 3), as Newton
+        takes every contact term; energy +inf (and no derivatives) at or below the plane."""
+        import scipy.sparse as sp
+
+        value = self.energy(x)
+        if order < 1 or not np.isfinite(value):
+            return value, None, None
+        g, H = self.derivatives(x)
+        grad = np.zeros(3 * len(x))
+        grad[2::3] = g
+        hess = None
+        if order >= 2:
+            diag = np.zeros(3 * len(x))
+            diag[2::3] = H
+            hess = sp.diags(diag, format="csr")
+        return value, grad, hess
+
     def force(self, x: np.ndarray) -> np.ndarray:
         """(n, 3) the force the ground exerts on each node, N (+z)."""
         out = np.zeros((len(x), 3))
@@ -86,3 +104,101 @@ def ground_for(height: float | None, thickness: float, mass: np.ndarray, gravity
     g = max(float(np.linalg.norm(gravity)), 1.0)
     return Ground(height=float(height), dhat=float(thickness),
                   stiffness=CONTACT_STIFFNESS * np.asarray(mass, np.float64) * g / thickness, active=active)
+
+
+# --- contact between the sheet's own pieces and folds (ipctk) ---------------------------------------
+# Vertex pairs closer than this × the longest edge in rest space never collide. ipctk keeps a
+# candidate pair of primitives when any of their vertex pairs may collide, so the radius must cover
+# every vertex pair of two primitives that touch in rest space (a cut's two coincident copies: at most
+# two edge lengths apart): primitives within about half a radius of each other are not tested.
+EXCLUSION = 2.5
+
+
+def _unit_pair_force(dhat: float) -> float:
+    """The force (N) ipctk's barrier with stiffness 1 exerts on a vertex d̂/2 above the middle of a
+    unit triangle: the scale that converts a target force into ipctk's stiffness, whatever the
+    library's barrier convention (it works on squared distances)."""
+    import ipctk
+
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.25, 0.25, 0.5 * dhat]])
+    F = np.array([[0, 1, 2]], np.int32)
+    mesh = ipctk.CollisionMesh(V, ipctk.edges(F), F)
+    collisions = ipctk.NormalCollisions()
+    collisions.build(mesh, V, dhat)
+    g = ipctk.BarrierPotential(dhat, 1.0).gradient(collisions, mesh, V)
+    return float(abs(g[11]))
+
+
+@dataclass
+class SheetContact:
+    """Barrier contact between the sheet's triangles (ipctk: IPC's barrier, continuous collision
+    detection, Li et al. 2020), for the pieces of a torn sheet and its folds. Pairs of primitives
+    whose vertices all lie within EXCLUSION × the longest edge of each other in rest space are not
+    tested (neighbours, and the two coincident copies of every cut), so a crack's own sides may pass
+    each other within about one such radius of the crack. d̂ = the sheet's thickness; the stiffness
+    makes one vertex–face pair at d̂/2 push with CONTACT_STIFFNESS × the mean node weight. ipctk runs
+    on one thread, so its sums (and our bytes) do not depend on the machine's cores."""
+
+    mesh: object
+    potential: object
+    dhat: float
+
+    @classmethod
+    def build(cls, rest: np.ndarray, tris: np.ndarray, thickness: float, mass: np.ndarray,
+              gravity: np.ndarray) -> "SheetContact":
+        import ipctk
+        from scipy.spatial import cKDTree
+
+        ipctk.set_num_threads(1)
+        rest = np.asarray(rest, np.float64)
+        F = np.ascontiguousarray(tris, np.int32)
+        V0 = np.column_stack([rest, np.zeros(len(rest))])
+        E = ipctk.edges(F)
+        mesh = ipctk.CollisionMesh(V0, E, F)
+        edge = float(np.linalg.norm(rest[E[:, 1]] - rest[E[:, 0]], axis=1).max())
+        near = cKDTree(rest).query_pairs(EXCLUSION * edge, output_type="ndarray")
+        n = len(rest)
+        excluded = set((near[:, 0] * n + near[:, 1]).tolist())
+        excluded.update(range(0, n * n, n + 1))  # a vertex with itself
+
+        def can_collide(i: int, j: int) -> bool:
+            return (min(i, j) * n + max(i, j)) not in excluded
+
+        mesh.can_collide = ipctk.CollisionFilter(can_collide)
+        g = max(float(np.linalg.norm(gravity)), 1.0)
+        stiffness = CONTACT_STIFFNESS * float(np.mean(mass)) * g / _unit_pair_force(thickness)
+        return cls(mesh=mesh, potential=ipctk.BarrierPotential(thickness, stiffness), dhat=float(thickness))
+
+    def _collisions(self, x: np.ndarray):
+        import ipctk
+
+        collisions = ipctk.NormalCollisions()
+        collisions.build(self.mesh, np.asfortranarray(x), self.dhat)
+        return collisions
+
+    def terms(self, x: np.ndarray, order: int):
+        """(energy J, (3n,) gradient or None, (3n, 3n) sparse Hessian (PSD, clamped per collision) or
+        None) at positions x (n, 3); energy +inf when two primitives touch."""
+        import ipctk
+
+        X = np.asfortranarray(x)
+        collisions = self._collisions(x)
+        value = float(self.potential(collisions, self.mesh, X))
+        if order < 1 or not np.isfinite(value):
+            return value, None, None
+        grad = np.asarray(self.potential.gradient(collisions, self.mesh, X))
+        hess = self.potential.hessian(collisions, self.mesh, X, ipctk.PSDProjectionMethod.CLAMP) if order >= 2 else None
+        return value, grad, hess
+
+    def force(self, x: np.ndarray) -> np.ndarray:
+        """(n, 3) the contact force on each node, N."""
+        return -self.terms(x, 1)[1].reshape(-1, 3)
+
+    def max_step(self, x: np.ndarray, dx: np.ndarray) -> float:
+        """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD)."""
+        import ipctk
+
+        # Additive CCD (Li et al. 2021): conservative like the default Tight-Inclusion CCD, and 150x
+        # faster where a step does meet contact (0.04 against 5.8 s on the test's eight slowest steps).
+        return float(ipctk.compute_collision_free_stepsize(self.mesh, np.asfortranarray(x), np.asfortranarray(x + dx),
+                                                           0.0, ipctk.LBVH(), ipctk.AdditiveCCD()))

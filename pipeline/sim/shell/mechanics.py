@@ -25,6 +25,7 @@ have no equilibrium: they are held where they are (all their dofs prescribed) an
 """
 from __future__ import annotations
 
+import importlib.util
 import time
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -40,7 +41,7 @@ from pipeline.sim.material import orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
-from pipeline.sim.shell.contact import ground_for
+from pipeline.sim.shell.contact import SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
 from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, separation_fields
@@ -69,6 +70,7 @@ class ShellState:
     force_load: np.ndarray
     cracks: tuple = ()
     factorizer: Factorizer | None = None
+    sheet_contact: SheetContact | None = None  # with [simulation] contact: the pieces' barrier (ipctk)
 
     @property
     def positions(self) -> np.ndarray:
@@ -94,6 +96,19 @@ def make_energy(scene: Scene, mesh: Mesh) -> ShellEnergy:
     return ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness)
 
 
+def make_sheet_contact(scene: Scene, mesh: Mesh) -> SheetContact | None:
+    """The contact between the sheet's pieces and folds for this topology (None unless
+    `[simulation] contact`)."""
+    if not scene.simulation.contact:
+        return None
+    if importlib.util.find_spec("ipctk") is None:
+        raise scene.error("[simulation].contact", "contact needs the optional package ipctk (make setup installs "
+                          "it; or pip install 'tearsheet[contact]')")
+    mat = scene.material
+    mass = mat.density * mat.thickness * lumped_areas(mesh)
+    return SheetContact.build(mesh.rest, mesh.tris, mat.thickness, mass, np.asarray(scene.simulation.gravity))
+
+
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> ShellState:
     """The flat, resting sheet at z = 0 with its pre-cut slits and snapped loads (SceneError for loads
     that cannot be applied; a shell needs no anchor)."""
@@ -109,7 +124,7 @@ def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> 
     return ShellState(mesh=mesh, x=frozen(x), v=frozen(np.zeros((n, 3))), phi=frozen(np.zeros(energy.n_edges)),
                       energy=energy, fixed=ln.fixed, fixed_load=ln.fixed_load, grip=grip,
                       force_nodes=ln.force_nodes, forces=ln.forces, force_load=ln.force_load, cracks=cracks,
-                      factorizer=Factorizer())
+                      factorizer=Factorizer(), sheet_contact=make_sheet_contact(scene, mesh))
 
 
 def initial_report(state: ShellState) -> StepReport:
@@ -236,6 +251,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
     ground = ground_for(sim.ground, mat.thickness, mass, np.asarray(sim.gravity, np.float64), ~prescribed_nodes)
+    contacts = tuple(c for c in (ground, state.sheet_contact) if c is not None)
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, before + s * (after - before))
@@ -248,12 +264,15 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             start = inertia.x_hat
             if ground is not None:  # a predictor point at or below the ground starts where it was
                 start = np.where((ground.distance(start) <= 0.5 * ground.dhat)[:, None], x, start)
+            if state.sheet_contact is not None:  # no further along the predictor than contact allows
+                alpha = state.sheet_contact.max_step(x, np.where(free[:3 * n].reshape(n, 3), start - x, 0.0))
+                start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
             q[:3 * n] = np.where(free[:3 * n], start.ravel(), q[:3 * n])  # start from the predictor
         xq = q[:3 * n].reshape(n, 3)
         pin = state.anchored & ~held
         xq[pin] = target[pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
-                          element_size, factorizer, ground)
+                          element_size, factorizer, contacts)
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
@@ -269,7 +288,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     # Reactions: the force the supports exert on the sheet is ∇Φ at the prescribed nodes (the free
     # dofs' ∇Φ is 0 at the solution: the supports supply what the prescribed ones lack), which
     # includes the inertia and damping of the prescribed nodes' own mass in the last substep.
-    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1, ground)
+    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1, contacts)
     loads = load_reactions(scene, grad_phi[:3 * n].reshape(n, 3), held, state.fixed, state.fixed_load, state.grip,
                            _scaled_forces(scene, state, k), state.force_load)
     kinetic = 0.5 * float(np.sum(mass[:, None] * v * v))
@@ -277,8 +296,9 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     gravity_potential = -float(np.sum(f_gravity * (x - x0)))
     energies = {"membrane": parts["membrane"], "bending": parts["bending"], "kinetic": kinetic,
                 "gravity": gravity_potential}
-    if ground is not None:
+    if contacts:
         energies["contact"] = parts["contact"]
+    if ground is not None:
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
@@ -301,11 +321,12 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         new_energy = make_energy(scene, new_mesh)
         phi = new_energy.carry_edge_dofs(energy.topology, phi)
         factorizer = Factorizer()  # a new pattern: a new analysis
+        sheet_contact = make_sheet_contact(scene, new_mesh)
     else:
-        new_energy = energy
+        new_energy, sheet_contact = energy, state.sheet_contact
     new_state = replace(state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]), phi=frozen(np.array(phi)),
                         energy=new_energy, fixed=arrays["fixed"], fixed_load=arrays["fixed_load"],
-                        grip=arrays["grip"], cracks=cracks, factorizer=factorizer)
+                        grip=arrays["grip"], cracks=cracks, factorizer=factorizer, sheet_contact=sheet_contact)
     t4 = time.perf_counter()
     seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
                "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3}

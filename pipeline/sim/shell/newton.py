@@ -5,10 +5,11 @@ One implicit Euler substep of length h minimises (Codim-IPC's form, with Rayleig
 
     Φ(q) = E(q) − fᵀx + 1/(2h²) ‖x − x̂‖²_M + α/(2h) ‖x − xₙ‖²_M + β/(2h) (q − qₙ)ᵀ Kₙ (q − qₙ),
 
-x̂ = xₙ + h vₙ, M the lumped mass, E the elastic energy (pipeline.sim.shell.energy) plus the ground's
-barrier when there is one (pipeline.sim.shell.contact; no line-search step crosses the plane), f the
-applied forces and gravity, α the mass- and β the stiffness-proportional damping (Kₙ the projected
-Hessian at the substep's start). Its stationarity condition is the implicit Euler update
+x̂ = xₙ + h vₙ, M the lumped mass, E the elastic energy (pipeline.sim.shell.energy) plus the contact
+barriers (pipeline.sim.shell.contact: the ground, the sheet's pieces; no line-search step goes into
+contact), f the applied forces and gravity, α the mass- and β the stiffness-proportional damping
+(Kₙ the projected Hessian at the substep's start). Its stationarity condition is the implicit Euler
+update
 M (vₙ₊₁ − vₙ)/h = f − ∇E(xₙ₊₁) − α M vₙ₊₁ − β Kₙ vₙ₊₁. The static integrator drops the inertia and
 damping terms (Φ = E − fᵀx).
 
@@ -107,26 +108,31 @@ class Factorizer:
         return x
 
 
-def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contact=None):
+def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = ()):
     """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs, PSD-projected) over
     all dofs, and the energy's parts ({"membrane", "bending", "contact"}, J). ∇Φ at the prescribed
-    dofs is the force the supports exert on the sheet. contact: a `contact.Ground` or None."""
+    dofs is the force the supports exert on the sheet. contacts: barrier terms
+    (pipeline.sim.shell.contact: the ground, the sheet's own pieces) on the positions."""
     nx = 3 * energy.n_vertices
     x = q[:nx]
-    barrier = 0.0 if contact is None else contact.energy(x.reshape(-1, 3))
-    if not np.isfinite(barrier):  # a trial point on or below the ground: reject it without the energy
-        return float("inf"), None, None, {"membrane": float("nan"), "bending": float("nan"), "contact": barrier}
+    barrier, contact_grad, contact_hess = 0.0, None, None
+    for term in contacts:
+        value, g, H = term.terms(x.reshape(-1, 3), order)
+        barrier += value
+        if not np.isfinite(barrier):  # a trial point in contact: reject it without the energy
+            return float("inf"), None, None, {"membrane": float("nan"), "bending": float("nan"), "contact": barrier}
+        if g is not None:
+            contact_grad = g if contact_grad is None else contact_grad + g
+        if H is not None:
+            contact_hess = H if contact_hess is None else contact_hess + H
     ev = energy.evaluate(q, order=order, project=PROJECTION)
     value = ev.value - float(f @ x) + barrier
     grad = hess = None
-    contact_grad = contact_hess = None
-    if contact is not None and order >= 1:
-        contact_grad, contact_hess = contact.derivatives(x.reshape(-1, 3))
     if order >= 1:
         grad = ev.grad.copy()
         grad[:nx] -= f
         if contact_grad is not None:
-            grad[2:nx:3] += contact_grad
+            grad[:nx] += contact_grad
     if inertia is not None:
         m3 = np.repeat(inertia.mass, 3)
         d_hat = x - inertia.x_hat.ravel()
@@ -149,18 +155,17 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
     elif order >= 2:
         hess = ev.hess
     if contact_hess is not None and order >= 2:
-        diag = np.zeros(len(q))
-        diag[2:nx:3] = contact_hess
-        hess = hess + sp.diags(diag, format="csr")
+        pad = len(q) - nx
+        hess = hess + sp.block_diag([contact_hess, sp.csr_matrix((pad, pad))], format="csr")
     return value, grad, hess, {**ev.parts, "contact": barrier}
 
 
 def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
              tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer,
-             contact=None) -> NewtonResult:
+             contacts: tuple = ()) -> NewtonResult:
     """Newton on Φ from q0 (prescribed dofs already at their targets, above the ground) over the
     `free` (dofs,) bool dofs; see the module docstring. f: (3n,) N applied forces and gravity;
-    contact: a `contact.Ground` (its barrier in Φ, and no step crosses the plane) or None."""
+    contacts: barrier terms (pipeline.sim.shell.contact) in Φ; no step goes into contact."""
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
@@ -172,7 +177,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         return NewtonResult(q, 0, 0.0, True, 0, timing)
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
-        value, grad, hess, _ = objective(energy, q, f, inertia, 2, contact)
+        value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts)
         g = grad[idx]
         residual = float(np.abs(g).max())
         H = hess[idx][:, idx].tocsc()
@@ -194,15 +199,16 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         timing["solve"] += t2 - t1
         slope = float(g @ step)
         alpha = 1.0
-        if contact is not None:
+        if contacts:
             full = np.zeros(len(q))
             full[idx] = step
-            alpha = contact.max_step(q[:nx].reshape(-1, 3), full[:nx].reshape(-1, 3))
+            x_now, dx = q[:nx].reshape(-1, 3), full[:nx].reshape(-1, 3)
+            alpha = min(term.max_step(x_now, dx) for term in contacts)
         bounded = alpha < 1.0  # the ground shortened the step: only a small full step means converged
         trial = q.copy()
         for _ in range(MAX_HALVINGS):
             trial[idx] = q[idx] + alpha * step
-            v, _, _, _ = objective(energy, trial, f, inertia, 0, contact)
+            v, _, _, _ = objective(energy, trial, f, inertia, 0, contacts)
             if np.isfinite(v) and v <= value + ARMIJO * alpha * min(slope, 0.0):
                 break
             alpha *= 0.5
@@ -213,7 +219,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         timing["line_search"] += time.perf_counter() - t2
         q = trial
         if _small(step if bounded else alpha * step, is_x, tolerance, element_size):
-            _, grad, _, _ = objective(energy, q, f, inertia, 1, contact)
+            _, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
     return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
 

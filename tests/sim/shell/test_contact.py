@@ -130,3 +130,99 @@ def test_ground_for_is_none_without_the_key_and_scales_with_the_weight():
     assert ground_for(None, T, mass, np.array([0, 0, -G]), np.ones(2, bool)) is None
     g = ground_for(-0.01, T, mass, np.array([0, 0, -G]), np.ones(2, bool))
     assert g.dhat == T and g.stiffness[1] == pytest.approx(2 * g.stiffness[0])
+
+
+# --- contact between the sheet's pieces (ipctk) --------------------------------------------------
+ipctk = pytest.importorskip("ipctk")
+
+
+def _two_squares(gap: float):
+    """Two 1 cm squares (2 triangles each) far apart in rest space, stacked `gap` apart in z."""
+    from pipeline.sim.shell.contact import SheetContact
+
+    sq = np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01], [0.0, 0.01]])
+    rest = np.concatenate([sq, sq + [0.05, 0.0]])
+    tris = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    contact = SheetContact.build(rest, tris, T, np.full(8, 1e-6), np.array([0.0, 0.0, -G]))
+    x = np.column_stack([np.concatenate([sq, sq + [0.002, 0.003]]), np.r_[np.zeros(4), np.full(4, gap)]])
+    return contact, x
+
+
+def test_sheet_contact_gradient_matches_finite_differences_and_pushes_apart():
+    contact, x = _two_squares(0.4 * T)
+    value, grad, hess = contact.terms(x, 2)
+    assert value > 0
+    assert grad[2::3][:4].sum() > 0 > grad[2::3][4:].sum()  # the force −∇E pushes the squares apart
+    rng = np.random.default_rng(6)
+    d = rng.normal(size=x.shape) * 1e-6
+    h = 1e-3
+    fd = (contact.terms(x + h * d, 0)[0] - contact.terms(x - h * d, 0)[0]) / (2 * h)
+    assert fd == pytest.approx(float(grad @ d.ravel()), rel=1e-4)
+    assert np.linalg.eigvalsh(hess.toarray()).min() > -1e-9 * np.abs(hess.toarray()).max()  # PSD
+
+
+def test_sheet_contact_weight_scale_and_no_step_passes_through():
+    contact, x = _two_squares(0.5 * T)
+    dx = np.zeros_like(x)
+    dx[4:, 2] = -2 * T  # the upper square straight through the lower one
+    alpha = contact.max_step(x, dx)
+    assert 0 < alpha < 0.25
+    assert np.isfinite(contact.terms(x + alpha * dx, 0)[0])
+    far, _ = _two_squares(2 * T)
+    assert far.terms(_two_squares(2 * T)[1], 0)[0] == 0.0  # beyond d̂: no energy
+
+
+def test_a_cut_sheet_at_rest_has_no_contact_between_its_coincident_copies():
+    from pipeline.sim.shell.mechanics import initial_state
+
+    state = initial_state(parse_scene(_flap_doc(True, steps=1), "flap"))
+    assert state.sheet_contact is not None
+    value, grad, _ = state.sheet_contact.terms(np.array(state.x), 1)
+    assert value == 0.0 and not np.any(grad)
+
+
+def _flap_doc(contact: bool, steps: int = 5) -> dict:
+    """A strip cut across at x = 5 cm: piece A (x < 5 cm) clamped flat, piece B gripped at its far
+    end, lifted, carried over A and lowered to 2 mm above it: B's soft free part drapes onto A."""
+    cut = {"points": [[0.05, 0.0], [0.05, 0.04]]}
+    return {"sheet": {"width": 0.1, "height": 0.04, "resolution": 20, "cuts": [cut]},
+            "material": {"youngs_modulus": 4e7, "poisson_ratio": 0.3, "thickness": T, "density": RHO},
+            "loads": {"fixed": [{"box": [[0.0, 0.0], [0.045, 0.04]]}],
+                      "grip": [{"box": [[0.095, 0.0], [0.1, 0.04]],
+                                "path": [[0, 0, 0, 0], [2, 0, 0, 0.01], [4, -0.08, 0, 0.01], [5, -0.08, 0, 0.002]]}]},
+            "simulation": {"mechanics": "shell", "steps": steps, "substeps": 2, "damping_mass": 2.0,
+                           "contact": contact}}
+
+
+def _b_below_a(step) -> int:
+    """B's nodes below A's plane inside A's clamped rectangle."""
+    from pipeline.sim.mesh import components
+
+    x, rest = step.state.x, step.state.mesh.rest
+    _, label = components(step.state.mesh.n_nodes, step.state.mesh.tris)
+    b = label == label[np.argmax(rest[:, 0])]
+    over = (x[:, 0] > 0) & (x[:, 0] < 0.045) & (x[:, 1] > 0) & (x[:, 1] < 0.04)
+    return int(np.count_nonzero(b & over & (x[:, 2] < 0)))
+
+
+def test_a_torn_piece_draped_over_another_does_not_pass_through_it():
+    """Without contact 40-odd of B's nodes end up through A; with it none at any step, B resting on A
+    within the contact distance, and the same bytes on a rerun."""
+    assert _b_below_a(list(simulate(parse_scene(_flap_doc(False), "flap")))[-1]) > 10
+    steps = list(simulate(parse_scene(_flap_doc(True), "flap")))
+    assert all(_b_below_a(s) == 0 for s in steps)
+    x = steps[-1].state.x
+    over = (x[:, 0] > 0) & (x[:, 0] < 0.045) & ~steps[-1].state.fixed
+    assert np.count_nonzero(over & (x[:, 2] > 0) & (x[:, 2] < T)) >= 5  # B lies on A, within d̂
+    assert steps[-1].report.energy["contact"] > 0
+    again = list(simulate(parse_scene(_flap_doc(True), "flap")))[-1].state.x
+    assert again.tobytes() == x.tobytes()
+
+
+def test_contact_without_ipctk_is_one_error_naming_the_key(monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ipctk" else real(name, *a))
+    with pytest.raises(SceneError, match=r"\[simulation\]\.contact: contact needs the optional package ipctk"):
+        list(simulate(parse_scene(_flap_doc(True, steps=1), "flap")))
