@@ -12,7 +12,9 @@ rotated about its own counter-clockwise edge direction by ψ_e − φ_e, where
                                freely with φ_e, so the edge carries no moment;
     ψ_e = Θ(n_f, d_e, t_f)     clamped boundary edge: the signed angle from the face normal to the
                                world-fixed director d_e about the face's edge direction t_f; φ_e
-                               does not enter (fix that dof in the solver).
+                               does not enter (fix that dof in the solver). A clamped interior
+                               edge (a box clamp's border) gives each of its faces its own such
+                               angle (`clamped_interior_angles`).
 φ_e (rad) is the shell's extra dof per edge. Per face, with altitudes h_i (current) and α_i the
 angle of edge i's director seen from this face,
     II_i = −2 h_i tan α_i,   K = Σ_i II_i g_i g_iᵀ    (rest frame, 2 × 2, 1/m)
@@ -207,6 +209,35 @@ def edge_angles(x: np.ndarray, topology: ShellTopology, clamped: np.ndarray, dir
     return psi, grad, hess
 
 
+def clamped_interior_angles(x: np.ndarray, topology: ShellTopology, clamped: np.ndarray, directors: np.ndarray,
+                            order: int):
+    """The interior edges that are clamped (both their faces held by a clamp's director: a box or
+    radius clamp's border and inside) and, per side s, the angle of that side's face normal to the
+    world-fixed director about the face's own edge direction, Θ(n_s, d_e, t_s), with its gradient
+    (k, 2, 12) and Hessian (k, 2, 12, 12) over the edge stencil (a, b, across 0, across 1): (k,)
+    edge indices, (k, 2) angles, gradients, Hessians (None above `order`). Each side's face sees
+    its own angle (not ±ψ_e), so the face outside a clamp bends against the clamp's director."""
+    sel = np.flatnonzero(clamped & ~topology.boundary)
+    k = len(sel)
+    psi = np.zeros((k, 2))
+    grad = np.zeros((k, 2, 12)) if order >= 1 else None
+    hess = np.zeros((k, 2, 12, 12)) if order >= 2 else None
+    if not k:
+        return sel, psi, grad, hess
+    ab, opp = topology.edges[sel], topology.edge_opposite[sel]
+    for s in (0, 1):
+        start, end = (ab[:, 0], ab[:, 1]) if s == 0 else (ab[:, 1], ab[:, 0])
+        t, g, H = _composed_angle([x[start], x[end], x[opp[:, s]]], directors[sel], order)
+        psi[:, s] = t
+        slots = np.array([0, 1, 2] if s == 0 else [1, 0, 3])
+        idx = (3 * slots[:, None] + np.arange(3)).ravel()
+        if order >= 1:
+            grad[:, s][:, idx] = g
+        if order >= 2:
+            hess[:, s][:, idx[:, None], idx[None, :]] = H
+    return sel, psi, grad, hess
+
+
 def director_shift(x: np.ndarray, topology: ShellTopology) -> np.ndarray:
     """(e, 2) rad: the change of edge dof that keeps the director of the face on side s when an
     interior edge loses its other face (+ψ_e for side 0, −ψ_e for side 1); for carry_edge_dofs."""
@@ -301,10 +332,19 @@ class FaceSFF:
         h, dh, self._h_contract = _altitudes(P, order)
         psi, gpsi, hpsi = edge_angles(x, topology, clamped, directors, order)
         self.psi_hessian = hpsi  # (e, 12, 12) over the edge stencil (a, b, across 0, across 1)
+        # Clamped interior edges: each side's own angle to the clamp director (override ψ_e).
+        ic, psi_ic, gpsi_ic, hpsi_ic = clamped_interior_angles(x, topology, clamped, directors, order)
+        self.clamped_interior, self.clamped_interior_hessian = ic, hpsi_ic  # (k,), (k, 2, 12, 12)
         fe, side = topology.face_edges, topology.face_side
+        pos = np.full(topology.n_edges, -1)
+        pos[ic] = np.arange(len(ic))
+        slot_ic = pos[fe]  # (m, 3) row of psi_ic per face slot, −1: not a clamped interior edge
+        self._slot_ic = slot_ic
         sign = np.where(side == 0, 1.0, -1.0)
         uses_phi = ~clamped[fe]
         alpha = psi[fe] + np.where(uses_phi, sign * phi[fe], 0.0)
+        if len(ic):
+            alpha = np.where(slot_ic >= 0, psi_ic[np.maximum(slot_ic, 0), side], alpha)
         tan = np.tan(alpha)
         self.h, self.tan, self.alpha = h, tan, alpha
         self.II = -2.0 * h * tan
@@ -317,6 +357,8 @@ class FaceSFF:
         U[:, :3, :9] = dh
         for i in range(3):
             g = gpsi[fe[:, i]]
+            if len(ic):
+                g = np.where((slot_ic[:, i] >= 0)[:, None], gpsi_ic[np.maximum(slot_ic[:, i], 0), side[:, i]], g)
             g = np.where((side[:, i] == 1)[:, None], g[:, _SIDE_PERM], g)
             U[:, 3 + i, _SLOT_INDEX[i]] = g
             U[:, 3 + i, 18 + i] = np.where(uses_phi[:, i], sign[:, i], 0.0)
@@ -351,6 +393,10 @@ class FaceSFF:
         m = len(b)
         hpsi = self.psi_hessian
         sided = np.stack([hpsi, hpsi[:, _SIDE_PERM][:, :, _SIDE_PERM]], axis=1)  # (e, 2, 12, 12)
+        ic, hic = self.clamped_interior, self.clamped_interior_hessian
+        if len(ic):
+            sided[ic, 0] = hic[:, 0]
+            sided[ic, 1] = hic[:, 1][:, _SIDE_PERM][:, :, _SIDE_PERM]
         H = np.zeros((m, N_LOCAL, N_LOCAL))
         blocks = H.reshape(m, 7, 3, 7, 3)
         for i in range(3):

@@ -145,8 +145,9 @@ class ShellEnergy:
     rest: (n, 2) m rest positions; tris: (m, 3) int64 counter-clockwise in rest space; D: (m, 3, 3)
     (or (3, 3)) Pa plane-stress law mapping [E11, E22, 2E12] to [S11, S22, S12] in the sheet frame
     (orthotropy and formation factor included); thickness: m, scalar or (m,);
-    clamped_edges: (e,) bool boundary edges whose director is held at `clamp_directors` (e, 3)
-    (world-fixed; default +z, the rest normal of the flat sheet lifted to z = 0), or None.
+    clamped_edges: (e,) bool edges whose director is held at `clamp_directors` (e, 3) (world-fixed;
+    default +z, the rest normal of the flat sheet lifted to z = 0), or None: boundary edges (a
+    clamped sheet edge) or interior ones (the border and inside of a box or radius clamp).
     """
 
     def __init__(self, rest, tris, D, thickness, clamped_edges=None, clamp_directors=None):
@@ -171,8 +172,6 @@ class ShellEnergy:
             clamped = np.asarray(clamped_edges, dtype=bool)
             if clamped.shape != (e,):
                 raise ValueError(f"ShellEnergy: clamped_edges has shape {clamped.shape}, expected ({e},)")
-            if np.any(clamped & ~self.topology.boundary):
-                raise ValueError("ShellEnergy: only boundary edges can be clamped")
         self.clamped = clamped
         if clamp_directors is None:
             directors = np.zeros((e, 3))
@@ -298,6 +297,12 @@ class ShellEnergy:
             else:  # once per edge: Σ over its faces of b, times the edge's ψ Hessian
                 be = np.bincount(self.topology.face_edges.ravel(), weights=b.ravel(), minlength=self.n_edges)
                 He = be[:, None, None] * sff.psi_hessian
+                ic = sff.clamped_interior
+                if len(ic):  # each side's face has its own clamp angle: Σ_s b_s ∇²ψ_s
+                    fe, side, bf = self.topology.face_edges.ravel(), self.topology.face_side.ravel(), b.ravel()
+                    b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic] for s in (0, 1))
+                    Hic = sff.clamped_interior_hessian
+                    He[ic] = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
         H[:, :9, :9] += Hm
         if mode == "eigen":
             H = project_psd(H)

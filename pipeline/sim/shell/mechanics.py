@@ -92,8 +92,22 @@ def face_laws(scene: Scene, mesh: Mesh) -> np.ndarray:
     return laws * factor[:, None, None] if factor is not None else np.array(laws)
 
 
-def make_energy(scene: Scene, mesh: Mesh) -> ShellEnergy:
-    return ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness)
+def make_energy(scene: Scene, mesh: Mesh, fixed_load: np.ndarray, fixed: np.ndarray, grip: np.ndarray) -> ShellEnergy:
+    """The shell energy of `mesh`, with the edges of every face that lies wholly inside one clamp
+    (its three corners held by the same [[loads.fixed]] or [[loads.grip]] entry: a box or radius
+    clamp two or more nodes deep) clamped to the rest normal, so such a clamp holds rotations as
+    well as positions; a grip entry translates as one, so its director stays +z. A point anchor or a
+    line of anchored nodes (a zero-width box) has no such face and stays a pin or a hinge.
+    fixed_load, grip: (n,) int64 entry per node (−1: none); fixed: (n,) bool."""
+    plain = ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness)
+    label = np.where(fixed, fixed_load, np.where(grip >= 0, len(scene.loads.fixed) + grip, -1))
+    corners = label[mesh.tris]
+    held = (corners[:, 0] >= 0) & (corners[:, 0] == corners[:, 1]) & (corners[:, 0] == corners[:, 2])
+    faces = plain.topology.edge_faces
+    clamped = ((faces >= 0) & held[np.maximum(faces, 0)]).any(axis=1)
+    if not clamped.any():
+        return plain
+    return ShellEnergy(mesh.rest, mesh.tris, plain.D, scene.material.thickness, clamped_edges=clamped)
 
 
 def make_sheet_contact(scene: Scene, mesh: Mesh) -> SheetContact | None:
@@ -119,8 +133,8 @@ def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> 
     ln = resolve_loads(scene, mesh, log, min_anchors=0)
     n = mesh.n_nodes
     x = np.column_stack([mesh.rest, np.zeros(n)])
-    energy = make_energy(scene, mesh)
     grip = ln.grip if ln.grip is not None else np.full(n, -1, dtype=np.int64)
+    energy = make_energy(scene, mesh, ln.fixed_load, ln.fixed, grip)
     return ShellState(mesh=mesh, x=frozen(x), v=frozen(np.zeros((n, 3))), phi=frozen(np.zeros(energy.n_edges)),
                       energy=energy, fixed=ln.fixed, fixed_load=ln.fixed_load, grip=grip,
                       force_nodes=ln.force_nodes, forces=ln.forces, force_load=ln.force_load, cracks=cracks,
@@ -318,7 +332,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     new_mesh, arrays = breaking.finish()
     t3 = time.perf_counter()
     if done:
-        new_energy = make_energy(scene, new_mesh)
+        new_energy = make_energy(scene, new_mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
         phi = new_energy.carry_edge_dofs(energy.topology, phi)
         factorizer = Factorizer()  # a new pattern: a new analysis
         sheet_contact = make_sheet_contact(scene, new_mesh)

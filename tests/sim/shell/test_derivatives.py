@@ -23,13 +23,20 @@ def random_state(energy: ShellEnergy, rng: np.random.Generator, bend: float = 1.
     return np.concatenate([x.ravel(), rng.normal(scale=0.1, size=energy.n_edges)])
 
 
-def small_energy(clamp: bool, tilted_director: bool = False) -> ShellEnergy:
+def small_energy(clamp: bool | str, tilted_director: bool = False) -> ShellEnergy:
+    """clamp: False, True (the x = 0 boundary edges) or "box" (every edge with both ends at
+    x < 8 mm: boundary and interior edges of a box clamp)."""
     mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
     D = plane_stress_matrix(E, NU) * np.random.default_rng(1).uniform(0.8, 1.2, size=(len(mesh.tris), 1, 1))
     plain = ShellEnergy(mesh.rest, mesh.tris, D, 1e-3)
     if not clamp:
         return plain
-    clamped = plain.topology.boundary_edges_where(mesh.rest, lambda p: p[:, 0] < 1e-9)
+    if clamp == "box":
+        inside = mesh.rest[:, 0] < 8e-3
+        clamped = inside[plain.topology.edges].all(axis=1)
+        assert (clamped & ~plain.topology.boundary).any()
+    else:
+        clamped = plain.topology.boundary_edges_where(mesh.rest, lambda p: p[:, 0] < 1e-9)
     directors = None
     if tilted_director:
         directors = np.tile([0.2, -0.1, 1.0], (plain.n_edges, 1))
@@ -64,7 +71,7 @@ def relative_error(a, b):
 CASES = [("membrane",), ("bending",), ("membrane", "bending")]
 
 
-@pytest.mark.parametrize("clamp, tilted", [(False, False), (True, False), (True, True)])
+@pytest.mark.parametrize("clamp, tilted", [(False, False), (True, False), (True, True), ("box", False), ("box", True)])
 @pytest.mark.parametrize("terms", CASES)
 def test_gradient_and_hessian_match_finite_differences(terms, clamp, tilted):
     energy = small_energy(clamp, tilted)

@@ -147,8 +147,9 @@ def buckling_reactions(support: str, resolution: int, L: float = 0.1, b: float =
     return ratio, lateral, p_cr
 
 
-# Measured (P at 6 × the critical shortening / P_cr): clamped 0.933 (40 cells), 0.969 (80) — the box
-# clamps' O(h) softness; pinned 0.9953 (20), 0.9988 (40) — O(h²), the bending discretization alone.
+# Measured (P at 6 × the critical shortening / P_cr): clamped 0.9944 (40 cells), 0.9987 (80) (the box
+# clamps hold rotations; holding positions only they gave 0.933, 0.969); pinned 0.9947 (20), 0.9987
+# (40) — O(h²), the bending discretization alone.
 @pytest.mark.parametrize("support, resolutions", [("clamped", (40, 80)), ("pinned", (20, 40))])
 def test_buckling_load_from_the_grip_reaction_is_the_clamped_free_euler_load(support, resolutions):
     errors = []
@@ -195,8 +196,8 @@ def cantilever_frequency(resolution: int, L: float = 0.1, b: float = 0.005, per_
 
 
 # Implicit Euler at 100 substeps per period (ωh = 0.063) lengthens the period by ≈ (ωh)²/3 = 0.13 %
-# (its phase per step is atan ωh) and damps the amplitude by ≈ 18 % per period; the clamp's O(h)
-# softness dominates: measured f / f_exact = 0.936 (20 cells), 0.968 (40 cells).
+# (its phase per step is atan ωh) and damps the amplitude by ≈ 18 % per period. Measured f / f_exact
+# = 0.9954 (20 cells), 0.9981 (40) (box clamp holding rotations; positions only: 0.936, 0.968).
 @pytest.mark.slow
 def test_cantilever_first_frequency_matches_euler_bernoulli():
     errors = []
@@ -238,15 +239,16 @@ def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: 
     return tip, -RHO * T * g * (L - c)**4 / (8 * D)
 
 
-# Measured w / w_exact: 1.062 (40 cells), 1.030 (80): first order, the box clamp's softness.
+# Measured w / w_exact: 1.0043 (20 cells), 1.00095 (40), 1.00022 (80): the box clamp holds the
+# rotation (its border edges are clamped); before it held positions only: 1.062 (40), 1.030 (80).
 def test_cantilever_under_gravity_deflects_q_l4_over_8d():
     errors = []
-    for res in (40, 80):
+    for res in (20, 40, 80):
         w, exact = gravity_tip_deflection(res)
         assert abs(w) < 1e-3 * 0.1  # ≪ L: the linear answer applies
         errors.append(relative_error(w, exact))
-    assert errors[-1] < 0.05, errors
-    assert errors[1] < errors[0], errors
+    assert errors[-1] < 0.005, errors
+    assert errors[0] > errors[1] > errors[2], errors
 
 
 # --- 6. force balance -----------------------------------------------------------------------------
