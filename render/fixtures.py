@@ -67,12 +67,10 @@ def write_flat_fixture(out: str | Path, scene: Any, step: int = 0) -> None:
                 "sheet": "sheet.ply", "ribbons": []})
 
 
-def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaFn = teeth_alpha,
-                       alpha_per_side: tuple[AlphaFn, AlphaFn] | None = None) -> None:
-    """A sheet torn along x = W/2: `sheet.ply` without a band of 2 ribbon widths around the tear,
-    and one ribbon per side filling its half of the band, u = y / H along the tear, v from 0 at
-    the sheet side to 1 at the tear. Alpha maps are `alpha(u, v)` at texel centres (or one
-    function per side from `alpha_per_side`)."""
+def _write_band_fixture(out: str | Path, scene: Any, step: int, sides: list, fringe_width: float) -> None:
+    """`sheet.ply` without the band of 2 ribbon widths around x = W/2, one ribbon per entry of
+    `sides` — (x at v = 0, x at v = 1, columns, alpha (nv, nu), flip): a grid over the x range
+    between the two, u = y / H, its faces reversed when `flip` — and the manifest."""
     layout = Layout(out)
     w, h = scene.sheet.width, scene.sheet.height
     g = RIBBON_FRACTION * w
@@ -80,22 +78,42 @@ def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaF
     folder = layout.tex_step(step)
     _write_sheet(folder / "sheet.ply", scene, [(0.0, mid - g), (mid + g, w)])
     nu, nv = RIBBON_TEXELS
-    uc, vc = np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nv) + 0.5) / nv)  # (nv, nu), row 0 ↔ v ≈ 0
     ribbons = []
-    for side, (x_sheet, x_tear) in enumerate(((mid - g, mid), (mid + g, mid))):
-        points, faces = grid(min(x_sheet, x_tear), max(x_sheet, x_tear), 0.0, h, 4, 8)
-        uv = np.stack([points[:, 1] / h, (points[:, 0] - x_sheet) / (x_tear - x_sheet)], axis=1)
-        if x_tear < x_sheet:  # keep triangles counter-clockwise in uv as in xy (either works: two-sided)
+    for side, (x_v0, x_v1, columns, alpha, flip) in enumerate(sides):
+        points, faces = grid(min(x_v0, x_v1), max(x_v0, x_v1), 0.0, h, columns, 8)
+        uv = np.stack([points[:, 1] / h, (points[:, 0] - x_v0) / (x_v1 - x_v0)], axis=1)
+        if flip:
             faces = faces[:, ::-1]
         name = f"crack_0000_side{side}"
         write_ply(folder / f"{name}.ply", _mesh_fields(points, uv), faces)
-        fn = alpha_per_side[side] if alpha_per_side is not None else alpha
-        write_exr(folder / f"{name}.exr", {"Y": np.asarray(fn(uc, vc), dtype=np.float32)})
+        write_exr(folder / f"{name}.exr", {"Y": np.asarray(alpha, dtype=np.float32)})
         ribbons.append({"crack": 0, "side": side, "mesh": f"{name}.ply", "alpha": f"{name}.exr",
                         "texels": [nu, nv], "s_range": [0.0, h]})
     write_json(layout.manifest(step),
-               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu, "fringe_width": g,
-                "sheet": "sheet.ply", "ribbons": ribbons})
+               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu,
+                "fringe_width": fringe_width, "sheet": "sheet.ply", "ribbons": ribbons})
+
+
+def _texel_centres() -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) at the fixture alpha maps' texel centres, (nv, nu) each, row 0 ↔ v ≈ 0."""
+    nu, nv = RIBBON_TEXELS
+    return np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nv) + 0.5) / nv)
+
+
+def write_torn_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaFn = teeth_alpha,
+                       alpha_per_side: tuple[AlphaFn, AlphaFn] | None = None) -> None:
+    """A sheet torn along x = W/2: `sheet.ply` without a band of 2 ribbon widths around the tear,
+    and one ribbon per side filling its half of the band, u = y / H along the tear, v from 0 at
+    the sheet side to 1 at the tear. Alpha maps are `alpha(u, v)` at texel centres (or one
+    function per side from `alpha_per_side`)."""
+    g, mid = RIBBON_FRACTION * scene.sheet.width, scene.sheet.width / 2
+    uc, vc = _texel_centres()
+    sides = []
+    for side, (x_sheet, x_tear) in enumerate(((mid - g, mid), (mid + g, mid))):
+        fn = alpha_per_side[side] if alpha_per_side is not None else alpha
+        # faces counter-clockwise in uv as in xy (either works: the BSDF is two-sided)
+        sides.append((x_sheet, x_tear, 4, fn(uc, vc), x_tear < x_sheet))
+    _write_band_fixture(out, scene, step, sides, g)
 
 
 def write_closed_fixture(out: str | Path, scene: Any, step: int = 0, alpha: AlphaFn = teeth_alpha) -> None:
@@ -103,25 +121,8 @@ def write_closed_fixture(out: str | Path, scene: Any, step: int = 0, alpha: Alph
     [W/2 − g, W/2 + g] in one plane (as at every crack tip), side 0 with v = 0 at x = W/2 − g and
     `alpha`, side 1 with v = 0 at x = W/2 + g and the exact complement 1 − alpha at the same rest
     point. Rendered right, the band is all paper: no slot, no z-fighting."""
-    layout = Layout(out)
-    w, h = scene.sheet.width, scene.sheet.height
-    g = RIBBON_FRACTION * w
-    mid = w / 2
-    folder = layout.tex_step(step)
-    _write_sheet(folder / "sheet.ply", scene, [(0.0, mid - g), (mid + g, w)])
-    nu, nv = RIBBON_TEXELS
-    uc, vc = np.meshgrid((np.arange(nu) + 0.5) / nu, (np.arange(nv) + 0.5) / nv)
-    ribbons = []
-    for side, x_inner in enumerate((mid - g, mid + g)):
-        x_outer = 2 * mid - x_inner
-        points, faces = grid(mid - g, mid + g, 0.0, h, 8, 8)
-        uv = np.stack([points[:, 1] / h, (points[:, 0] - x_inner) / (x_outer - x_inner)], axis=1)
-        name = f"crack_0000_side{side}"
-        write_ply(folder / f"{name}.ply", _mesh_fields(points, uv), faces)
-        a = alpha(uc, vc) if side == 0 else 1.0 - alpha(uc, 1.0 - vc)
-        write_exr(folder / f"{name}.exr", {"Y": np.asarray(a, dtype=np.float32)})
-        ribbons.append({"crack": 0, "side": side, "mesh": f"{name}.ply", "alpha": f"{name}.exr",
-                        "texels": [nu, nv], "s_range": [0.0, h]})
-    write_json(layout.manifest(step),
-               {"step": step, "scene_digest": scene.stage_digest("texture"), "texel_size": h / nu, "fringe_width": 2 * g,
-                "sheet": "sheet.ply", "ribbons": ribbons})
+    g, mid = RIBBON_FRACTION * scene.sheet.width, scene.sheet.width / 2
+    uc, vc = _texel_centres()
+    sides = [(mid - g, mid + g, 8, alpha(uc, vc), False),
+             (mid + g, mid - g, 8, 1.0 - alpha(uc, 1.0 - vc), False)]
+    _write_band_fixture(out, scene, step, sides, 2 * g)
