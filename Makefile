@@ -121,15 +121,18 @@ farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION
 # --- README previews: contact sheets of the example scenes, stills of the shots -----------------
 PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull
 PREVIEW_EVERY  := 5
+# rendered at their own settings, not at preview quality (4 spp is too noisy on a hanging sheet)
+PREVIEW_FULL   := drape shell_pull
 # scene:step, rendered at the scene's own (full) settings
 STILL_SHOTS    := closeup:12 backlit:40
-previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example scenes (every 5th step, preview quality), stills of the shots
+previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example scenes (every 5th step, preview quality but PREVIEW_FULL), stills of the shots
 	@set -e; mkdir -p docs/previews; for s in $(PREVIEW_SCENES); do \
-	  out=build/previews/$$s; rm -rf $$out; \
+	  out=build/previews/$$s; rm -rf $$out; quality=--preview; \
+	  case " $(PREVIEW_FULL) " in *" $$s "*) quality=;; esac; \
 	  $(PY) -m pipeline simulate scenes/$$s.toml --out $$out > /dev/null; \
 	  for k in $$(seq 0 $(PREVIEW_EVERY) $$($(PY) -m pipeline steps scenes/$$s.toml)); do \
 	    $(PY) -m pipeline texture scenes/$$s.toml --step $$k --out $$out > /dev/null; \
-	    $(PY) -m render frame scenes/$$s.toml --step $$k --out $$out --preview > /dev/null; \
+	    $(PY) -m render frame scenes/$$s.toml --step $$k --out $$out $$quality > /dev/null; \
 	  done; \
 	  $(PY) -m render preview scenes/$$s.toml --out $$out > /dev/null; \
 	  cp $$out/preview/contact_sheet.png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \

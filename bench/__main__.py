@@ -22,6 +22,7 @@ import numpy as np
 from pipeline.io.layout import BUILD_ROOT
 from pipeline.scene import load_scene
 from pipeline.sim import simulate as sim
+from pipeline.sim.mesh import nearest_node
 from pipeline.sim.stage import run, simulate, step_files
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +101,7 @@ def time_remesh(resolution: int, breaks: int = 10) -> dict:
     bounds = ((0.0, 0.0), (scene.sheet.width, scene.sheet.height))
     x, y, cell = scene.sheet.width / 2, scene.sheet.height / 2, scene.sheet.width / resolution
     # the nodes first (a scan of the sheet between breaks would flush the caches)
-    nodes = [sim.nearest_node(mesh.rest, (x, y + (j - breaks / 2) * cell))[0] for j in range(1, breaks + 1)]
+    nodes = [nearest_node(mesh.rest, (x, y + (j - breaks / 2) * cell))[0] for j in range(1, breaks + 1)]
     times, cracks = [], ()
     for j, node in enumerate(nodes, start=1):
         t0 = time.perf_counter()

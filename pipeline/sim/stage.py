@@ -130,10 +130,11 @@ def step_files(scene: Scene, s: Step) -> dict[str, bytes]:
 def step_record(scene: Scene, s: Step) -> dict:
     """The step record (DESIGN.md): per load its reaction (N, the force the support exerts on the
     sheet; for a force load the force applied), the energies (J) and the Newton iterations and final
-    residual of every substep (empty for the paper's linear solve)."""
+    residual of every substep (empty for the paper's linear solve). A shell scene with a ground or
+    contact also records the barrier energy ("contact") and, with a ground, its reaction."""
     sim = scene.simulation
     r = s.report
-    contact = scene.simulation.mechanics == "shell" and (scene.simulation.ground is not None or scene.simulation.contact)
+    contact = sim.mechanics == "shell" and (sim.ground is not None or sim.contact)
     keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if contact else ())
     energy = {k: float(r.energy.get(k, 0.0)) for k in keys}
     record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}

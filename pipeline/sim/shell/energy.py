@@ -300,7 +300,8 @@ class ShellEnergy:
                 ic = sff.clamped_interior
                 if len(ic):  # each side's face has its own clamp angle: Σ_s b_s ∇²ψ_s
                     fe, side, bf = self.topology.face_edges.ravel(), self.topology.face_side.ravel(), b.ravel()
-                    b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic] for s in (0, 1))
+                    b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic]
+                              for s in (0, 1))
                     Hic = sff.clamped_interior_hessian
                     He[ic] = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
         H[:, :9, :9] += Hm

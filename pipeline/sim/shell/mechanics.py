@@ -22,6 +22,8 @@ then the same remesher.
 
 Torn pieces without an anchor fall and swing (implicit Euler). With `"static"` such pieces would
 have no equilibrium: they are held where they are (all their dofs prescribed) and the log says so.
+A box or radius clamp holds rotations too (`make_energy`); `[simulation] ground` and `contact` add
+barrier terms to Newton's objective (pipeline.sim.shell.contact).
 """
 from __future__ import annotations
 
@@ -92,7 +94,8 @@ def face_laws(scene: Scene, mesh: Mesh) -> np.ndarray:
     return laws * factor[:, None, None] if factor is not None else np.array(laws)
 
 
-def make_energy(scene: Scene, mesh: Mesh, fixed_load: np.ndarray, fixed: np.ndarray, grip: np.ndarray) -> ShellEnergy:
+def make_energy(scene: Scene, mesh: Mesh, fixed_load: np.ndarray, fixed: np.ndarray,
+                grip: np.ndarray) -> ShellEnergy:
     """The shell energy of `mesh`, with the edges of every face that lies wholly inside one clamp
     (its three corners held by the same [[loads.fixed]] or [[loads.grip]] entry: a box or radius
     clamp two or more nodes deep) clamped to the rest normal, so such a clamp holds rotations as
