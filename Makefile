@@ -119,23 +119,28 @@ farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION
 	$(PY) -m farm run $(SCENE) --engine $(ENGINE) --out $(OUT) $(FARM_FLAGS)
 
 # --- README previews: contact sheets of the example scenes, stills of the shots -----------------
-PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull
+PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull hand_tear
 PREVIEW_EVERY  := 5
 # rendered at their own settings, not at preview quality (4 spp is too noisy on a hanging sheet)
-PREVIEW_FULL   := drape shell_pull
+PREVIEW_FULL   := drape shell_pull hand_tear
+# every step rendered, and the animation (GIF) copied beside the contact sheet
+PREVIEW_ANIMATED := hand_tear
 # scene:step, rendered at the scene's own (full) settings
 STILL_SHOTS    := closeup:12 backlit:40
 previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example scenes (every 5th step, preview quality but PREVIEW_FULL), stills of the shots
 	@set -e; mkdir -p docs/previews; for s in $(PREVIEW_SCENES); do \
-	  out=build/previews/$$s; rm -rf $$out; quality=--preview; \
+	  out=build/previews/$$s; rm -rf $$out; quality=--preview; every=$(PREVIEW_EVERY); \
 	  case " $(PREVIEW_FULL) " in *" $$s "*) quality=;; esac; \
+	  case " $(PREVIEW_ANIMATED) " in *" $$s "*) every=1;; esac; \
 	  $(PY) -m pipeline simulate scenes/$$s.toml --out $$out > /dev/null; \
-	  for k in $$(seq 0 $(PREVIEW_EVERY) $$($(PY) -m pipeline steps scenes/$$s.toml)); do \
+	  for k in $$(seq 0 $$every $$($(PY) -m pipeline steps scenes/$$s.toml)); do \
 	    $(PY) -m pipeline texture scenes/$$s.toml --step $$k --out $$out > /dev/null; \
 	    $(PY) -m render frame scenes/$$s.toml --step $$k --out $$out $$quality > /dev/null; \
 	  done; \
 	  $(PY) -m render preview scenes/$$s.toml --out $$out > /dev/null; \
 	  cp $$out/preview/contact_sheet.png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \
+	  case " $(PREVIEW_ANIMATED) " in *" $$s "*) cp $$out/preview/animation.gif docs/previews/$$s.gif; \
+	    echo "docs/previews/$$s.gif";; esac; \
 	done
 	@set -e; for shot in $(STILL_SHOTS); do \
 	  s=$${shot%%:*}; k=$${shot##*:}; out=build/previews/$$s; rm -rf $$out; \
