@@ -1,7 +1,7 @@
 """Kirchhoff–Love bending of the shell: libshell's midedge-director "tan" formulation (the BAC model,
 Chen et al., "Better Bending", 2026; libshell `MidedgeAngleTanFormulation`, github evouga/libshell),
 ported to numpy and vectorized over edges and faces, with exact gradients and Hessians derived by
-hand (docs/shell.md).
+hand below (checked against finite differences in tests/sim/shell/test_derivatives.py).
 
 Kinematics. Every edge carries a director: the normal of the face on its side 0 rotated about that
 face's counter-clockwise edge direction by α = ψ_e + φ_e, and equally the normal of the face on side 1
