@@ -401,3 +401,43 @@ def test_scene_errors_name_the_key(mechanics, changes, expected):
     assert "\n" not in message
     if "path" in expected:
         assert "increasing" in message, message
+
+
+# --- anchors tearing out (issue 14) ----------------------------------------------------------------
+
+G = 9.81  # m/s²
+
+
+def _pinned_sheet(cuts: list, load: dict) -> list:
+    """A 0.1 m sheet hung in its plane (gravity −y) by `load`, with pre-cut slits `cuts`, 3 frames of
+    4 implicit Euler substeps."""
+    return all_steps(shell_scene(0.1, 0.1, 20, {"fixed": [load]}, sheet={"cuts": cuts}, steps=3, substeps=4,
+                                 gravity=[0.0, -G, 0.0]))
+
+
+def test_a_point_anchor_cut_loose_no_longer_pins_the_sheet():
+    """A U-shaped slit from the top edge frees a 2 cm square around the point anchor: the square stays
+    on the pin and the rest of the sheet falls freely — exactly the discrete free fall of implicit
+    Euler after N substeps, ½ g h² N (N + 1) (to 1e-9)."""
+    steps = _pinned_sheet([{"points": [[0.04, 0.1], [0.04, 0.08], [0.06, 0.08], [0.06, 0.1]]}], {"at": [0.05, 0.09]})
+    for s in steps[1:]:
+        count, label = components(s.state.mesh.n_nodes, s.state.mesh.tris)
+        assert count == 2
+        pinned = label == label[np.flatnonzero(s.state.fixed)[0]]
+        drop = s.state.x[~pinned, 1] - s.rest[~pinned, 1]
+        n, h = 4 * s.index, (1 / 24) / 4
+        assert np.allclose(drop, -0.5 * G * h * h * n * (n + 1), rtol=1e-9)
+        assert np.abs(s.state.x[pinned, :2] - s.rest[pinned]).max() < 1e-6
+
+
+def test_a_box_clamp_holds_both_sides_of_a_cut_through_it():
+    """A slit across the whole sheet through a box clamp: each half keeps the nodes it has inside the
+    box, so neither falls (both hang, a far cry from the 8.3 cm of free fall after 3 frames)."""
+    steps = _pinned_sheet([{"points": [[0.05, 0.0], [0.05, 0.1]]}], {"box": [[0.04, 0.08], [0.06, 0.1]]})
+    last = steps[-1]
+    count, label = components(last.state.mesh.n_nodes, last.state.mesh.tris)
+    assert count == 2
+    for piece in range(count):
+        inside = label == piece
+        assert (inside & last.state.fixed).any()
+        assert np.abs(last.state.x[inside, 1] - last.rest[inside, 1]).max() < 0.02
