@@ -190,10 +190,6 @@ class SheetContact:
         hess = self.potential.hessian(collisions, self.mesh, X, ipctk.PSDProjectionMethod.CLAMP) if order >= 2 else None
         return value, grad, hess
 
-    def force(self, x: np.ndarray) -> np.ndarray:
-        """(n, 3) the contact force on each node, N."""
-        return -self.terms(x, 1)[1].reshape(-1, 3)
-
     def max_step(self, x: np.ndarray, dx: np.ndarray) -> float:
         """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD)."""
         import ipctk
