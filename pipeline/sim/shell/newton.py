@@ -149,9 +149,13 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
         if order >= 2:
             diag = np.zeros(len(q))
             diag[:nx] = m3 / h**2 + inertia.alpha / h * m3
-            hess = ev.hess + sp.diags(diag, format="csr")
+            hess = _plus_diagonal(ev.hess, diag)
             if inertia.beta > 0.0:
-                hess = hess + (inertia.beta / h) * inertia.K_start
+                K = inertia.K_start
+                if np.array_equal(K.indptr, hess.indptr) and np.array_equal(K.indices, hess.indices):
+                    hess.data += (inertia.beta / h) * K.data  # one pattern: kept (see _plus_diagonal)
+                else:
+                    hess = hess + (inertia.beta / h) * K
     elif order >= 2:
         hess = ev.hess
     if contact_hess is not None and order >= 2:
@@ -186,7 +190,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
         for _ in range(8):
             try:
-                step = factorizer.solve(H + sp.identity(len(idx), format="csc") * shift, -g)
+                step = factorizer.solve(_plus_diagonal(H, np.full(len(idx), shift)), -g)
                 factorizations += 1
                 break
             except np.linalg.LinAlgError:
@@ -222,6 +226,16 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             _, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
     return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
+
+
+def _plus_diagonal(A: sp.spmatrix, d: np.ndarray) -> sp.spmatrix:
+    """A + diag(d) with A's stored pattern kept (its diagonal must be stored). scipy's sparse sum
+    drops entries that come out exactly 0, so a bending Hessian's pattern flickered by a few entries
+    between Newton iterations and CHOLMOD re-analysed every one (37 of 37 at 10k triangles: 6.8 s of
+    a 28 s frame)."""
+    out = A.copy()
+    out.setdiag(out.diagonal() + d)
+    return out
 
 
 def _small(step: np.ndarray, is_x: np.ndarray, tolerance: float, element_size: float) -> bool:
