@@ -189,8 +189,9 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     t1 = time.perf_counter()
     inputs = read_step(out, step, scene.stage_digest("texture"))
     t2 = time.perf_counter()
+    seed = frame_seed(scene, step)
     try:
-        mi_scene = mi.load_dict(scene_dict(scene, inputs, preview, seed=frame_seed(scene, step)))
+        mi_scene = mi.load_dict(scene_dict(scene, inputs, preview, seed=seed))
     except RenderError:
         raise
     except RuntimeError as exc:  # Mitsuba's plugin errors (clip planes, bad values) are plain RuntimeErrors
@@ -198,7 +199,6 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     cam = camera(scene, preview, inputs.bounds)
     centre = sheet_centre(scene, inputs.bounds)
     spp = sampler_spp(scene.render.sampler, cam.spp)
-    seed = frame_seed(scene, step)
     t3 = time.perf_counter()
     if spp != cam.spp:
         log(f"frame {step}: spp {cam.spp} rounded up to {spp} ({scene.render.sampler} takes powers of 4)")

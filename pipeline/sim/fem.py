@@ -201,6 +201,12 @@ def element_stress(points: np.ndarray, tris: np.ndarray, u: np.ndarray, E: float
     s = [D[r, 0] * exx + D[r, 1] * eyy + D[r, 2] * gxy for r in range(3)]  # σxx, σyy, σxy
     if scale is not None:
         s = [c * scale for c in s]
-    sigma = np.empty((len(tris), 2, 2))
-    sigma[:, 0, 0], sigma[:, 1, 1], sigma[:, 0, 1], sigma[:, 1, 0] = s[0], s[1], s[2], s[2]
-    return sigma
+    return voigt_tensor(np.stack(s, axis=1))
+
+
+def voigt_tensor(v: np.ndarray) -> np.ndarray:
+    """(m, 2, 2) symmetric tensors from (m, 3) Voigt rows [xx, yy, xy] (stress, moment)."""
+    t = np.empty((len(v), 2, 2))
+    t[:, 0, 0], t[:, 1, 1] = v[:, 0], v[:, 1]
+    t[:, 0, 1] = t[:, 1, 0] = v[:, 2]
+    return t

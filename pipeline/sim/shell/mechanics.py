@@ -36,7 +36,7 @@ import numpy as np
 
 from pipeline.scene import Scene
 from pipeline.sim.anchors import cut_sheet, load_reactions, lumped_areas, resolve_loads
-from pipeline.sim.fem import elasticity_matrix
+from pipeline.sim.fem import elasticity_matrix, voigt_tensor
 from pipeline.sim.formation import element_factor, make_formation
 from pipeline.sim.loads import curve_scales, grip_offsets
 from pipeline.sim.material import orthotropic_law
@@ -46,6 +46,7 @@ from pipeline.sim.sanity import sheet_problem
 from pipeline.sim.shell.contact import SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
+from pipeline.sim.shell.topology import shell_topology
 from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, separation_fields
 
 # A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
@@ -102,15 +103,13 @@ def make_energy(scene: Scene, mesh: Mesh, fixed_load: np.ndarray, fixed: np.ndar
     well as positions; a grip entry translates as one, so its director stays +z. A point anchor or a
     line of anchored nodes (a zero-width box) has no such face and stays a pin or a hinge.
     fixed_load, grip: (n,) int64 entry per node (−1: none); fixed: (n,) bool."""
-    plain = ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness)
     label = np.where(fixed, fixed_load, np.where(grip >= 0, len(scene.loads.fixed) + grip, -1))
     corners = label[mesh.tris]
     held = (corners[:, 0] >= 0) & (corners[:, 0] == corners[:, 1]) & (corners[:, 0] == corners[:, 2])
-    faces = plain.topology.edge_faces
+    faces = shell_topology(mesh.tris, mesh.n_nodes).edge_faces
     clamped = ((faces >= 0) & held[np.maximum(faces, 0)]).any(axis=1)
-    if not clamped.any():
-        return plain
-    return ShellEnergy(mesh.rest, mesh.tris, plain.D, scene.material.thickness, clamped_edges=clamped)
+    return ShellEnergy(mesh.rest, mesh.tris, face_laws(scene, mesh), scene.material.thickness,
+                       clamped_edges=clamped if clamped.any() else None)
 
 
 def make_sheet_contact(scene: Scene, mesh: Mesh) -> SheetContact | None:
@@ -207,13 +206,9 @@ def _held_nodes(state: ShellState) -> tuple[np.ndarray, int]:
     return ~anchored_piece[label], int((~anchored_piece & used).sum())
 
 
-def membrane_stress(energy: ShellEnergy, x: np.ndarray) -> np.ndarray:
-    """(m, 2, 2) Pa: the membrane's second Piola–Kirchhoff stress in the rest frame."""
-    S = energy.membrane_stress(x)
-    sigma = np.empty((len(S), 2, 2))
-    sigma[:, 0, 0], sigma[:, 1, 1] = S[:, 0], S[:, 1]
-    sigma[:, 0, 1] = sigma[:, 1, 0] = S[:, 2]
-    return sigma
+def _separation(energy: ShellEnergy, sigma: np.ndarray, thickness: float) -> tuple:
+    """`separation_fields` of the element stresses σ (m, 2, 2) Pa on the rest sheet."""
+    return separation_fields(energy.rest, energy.rest, energy.tris, sigma, thickness, (energy.grad, energy.area))
 
 
 def face_stresses(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickness: float) -> np.ndarray:
@@ -221,11 +216,8 @@ def face_stresses(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickness: 
     face on the side of the counter-clockwise normal, 1: the other), σ_m the membrane's second
     Piola–Kirchhoff stress and M = D_b κ the bending moment per unit length. A sheet bent with
     κ = +∇∇w > 0 (curving towards its normal) is compressed on that face: σ = ∓E t κ / 2 for ν = 0."""
-    M = 6.0 * energy.bending_moment(q) / thickness**2
-    bend = np.empty((len(M), 2, 2))
-    bend[:, 0, 0], bend[:, 1, 1] = M[:, 0], M[:, 1]
-    bend[:, 0, 1] = bend[:, 1, 0] = M[:, 2]
-    sigma = membrane_stress(energy, x)
+    bend = voigt_tensor(6.0 * energy.bending_moment(q) / thickness**2)
+    sigma = voigt_tensor(energy.membrane_stress(x))
     return np.stack([sigma - bend, sigma + bend])
 
 
@@ -233,10 +225,7 @@ def worse_face_fields(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickne
     """`separation_fields` (ζ, its principal pair, nodal largest principal stress) with each node's
     values from the face where its ζ's largest eigenvalue is larger (issue 14: break on the worse
     face). Without bending both faces carry the membrane stress and this is the membrane result."""
-    geometry = (energy.grad, energy.area)
-    rest, tris = energy.rest, energy.tris
-    faces = [separation_fields(rest, rest, tris, sigma, thickness, geometry)
-             for sigma in face_stresses(energy, q, x, thickness)]
+    faces = [_separation(energy, sigma, thickness) for sigma in face_stresses(energy, q, x, thickness)]
     (z0, (l0, e0), s0), (z1, (l1, e1), s1) = faces
     second = l1 > l0
     zeta = np.where(second[:, None, None], z1, z0)
@@ -323,8 +312,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     if sim.fracture_stress == "faces":
         zeta, principal, sigma_max = worse_face_fields(energy, q, x, mat.thickness)
     else:
-        zeta, principal, sigma_max = separation_fields(mesh.rest, mesh.rest, mesh.tris, membrane_stress(energy, x),
-                                                       mat.thickness, (energy.grad, energy.area))
+        zeta, principal, sigma_max = _separation(energy, voigt_tensor(energy.membrane_stress(x)), mat.thickness)
     zeta_max = principal[0]
     formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
     candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
