@@ -74,7 +74,8 @@ def cholmod_available() -> bool:
     return True
 
 
-def _same_pattern(a: tuple | None, b: tuple) -> bool:
+def same_pattern(a: tuple | None, b: tuple) -> bool:
+    """Whether two sparsity patterns (indptr, indices) are the same (a None pattern never is)."""
     return a is not None and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
 
 
@@ -118,6 +119,18 @@ def _splu(A: sp.csc_matrix, **options):
                          "or flat truss triangles)") from None
 
 
+def definite_cholesky(symbolic, Kc: sp.csc_matrix):
+    """CHOLMOD's numeric factor of Kc with `symbolic`; raises CholmodNotPositiveDefiniteError when
+    Kc is not positive definite. A simplicial factor is LDLᵀ, which runs through an indefinite K
+    without complaint: its D shows it (a supernodal LLᵀ raises by itself)."""
+    from sksparse.cholmod import CholmodNotPositiveDefiniteError
+
+    factor = symbolic.cholesky(Kc)
+    if Kc.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
+        raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
+    return factor
+
+
 def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndarray, **fields) -> Factor:
     """Numeric Cholesky of Kc with `symbolic`; pivoted LU (SuperLU) when Kc is not positive
     definite (elements inverted after long plastic deformation). only_lower: Kc holds its lower
@@ -125,11 +138,7 @@ def _cholmod_factor(Kc: sp.csc_matrix, symbolic, only_lower: bool, free: np.ndar
     from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
     try:
-        factor = symbolic.cholesky(Kc)
-        # A simplicial factor is LDLᵀ, which runs through an indefinite K without complaint: its D
-        # shows it (a supernodal LLᵀ raises instead).
-        if Kc.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
-            raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
+        factor = definite_cholesky(symbolic, Kc)
         return Factor(solve=factor, free=free, kind="cholmod", symbolic=symbolic, **fields)
     except CholmodNotPositiveDefiniteError:
         lu = _splu(_full(Kc) if only_lower else Kc, permc_spec="MMD_AT_PLUS_A")
@@ -149,7 +158,7 @@ def factorize(Kff: sp.spmatrix, free: np.ndarray, kind: str, previous: Factor | 
         Kc = sp.csc_matrix(Kff)
         Kc.sort_indices()
         pattern = (Kc.indptr, Kc.indices)
-        if previous is not None and previous.kind == "cholmod" and _same_pattern(previous.pattern, pattern):
+        if previous is not None and previous.kind == "cholmod" and same_pattern(previous.pattern, pattern):
             symbolic = previous.symbolic
         else:
             symbolic = analyze(Kc, ordering_method="nesdis", mode=_analysis_mode(Kc.shape[0]))

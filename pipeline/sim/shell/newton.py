@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from pipeline.errors import StageError
-from pipeline.sim.solver import SIMPLICIAL_BELOW, cholmod_available
+from pipeline.sim.solver import SIMPLICIAL_BELOW, same_pattern, cholmod_available, definite_cholesky
 
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
@@ -85,15 +85,13 @@ class Factorizer:
 
             A = sp.csc_matrix(A)
             A.sort_indices()
-            key = (A.shape[0], A.indptr.tobytes(), A.indices.tobytes())
-            if self._pattern != key:
+            pattern = (A.indptr, A.indices)
+            if not same_pattern(self._pattern, pattern):
                 mode = "simplicial" if A.shape[0] < SIMPLICIAL_BELOW else "supernodal"
                 self._symbolic = analyze(A, ordering_method="nesdis", mode=mode)
-                self._pattern = key
+                self._pattern = pattern
             try:
-                factor = self._symbolic.cholesky(A)
-                if A.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
-                    raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
+                factor = definite_cholesky(self._symbolic, A)
             except CholmodNotPositiveDefiniteError as exc:
                 raise np.linalg.LinAlgError(str(exc)) from None
             return factor(b)
