@@ -83,9 +83,7 @@ def outline_profile(s: np.ndarray, table: NoiseTable, tex: Any) -> np.ndarray:
     s: (nu,) float64 rest arc lengths (m). Turbulence with octave 0 of period `noise_scale` along s,
     octaves finer than 2 texels dropped."""
     n = octaves_kept(tex.octaves, tex.noise_scale, tex.texel_size)
-    t = turbulence(s / tex.noise_scale, OUTLINE_ROW, table, n)
-    x = (t - np.float32(TURBULENCE_MEAN)) * np.float32(1.0 / TURBULENCE_SPREAD)
-    return _soft_unit(x) * np.float32(OUTLINE_AMPLITUDE * tex.fringe_width)
+    return _profile(s / tex.noise_scale, OUTLINE_ROW, table, n) * np.float32(OUTLINE_AMPLITUDE * tex.fringe_width)
 
 
 def fibre_periods(tex: Any) -> tuple[float, float]:
@@ -94,9 +92,10 @@ def fibre_periods(tex: Any) -> tuple[float, float]:
     return across, FIBRE_STRETCH * across
 
 
-def _profile(x: np.ndarray, row: float, table: NoiseTable, octaves: int) -> np.ndarray:
-    """A 1D turbulence profile along lattice row `row`, centred and mapped onto (−1, 1)."""
-    t = turbulence(x, row, table, octaves) - np.float32(TURBULENCE_MEAN)
+def _profile(x: np.ndarray, y: np.ndarray | float, table: NoiseTable, octaves: int) -> np.ndarray:
+    """Turbulence at (x, y) (broadcast; a 1D profile along lattice row y when y is a number),
+    centred by its measured mean and spread and mapped onto (−1, 1)."""
+    t = turbulence(x, y, table, octaves) - np.float32(TURBULENCE_MEAN)
     return _soft_unit(t * np.float32(1.0 / TURBULENCE_SPREAD))
 
 
@@ -122,13 +121,11 @@ def fibre_field(s: np.ndarray, lam: np.ndarray, table: NoiseTable, tex: Any) -> 
     across, along = fibre_periods(tex)
     n = octaves_kept(tex.octaves, across, tex.texel_size)
     c = strand_coordinate(s, lam, table, tex)
-    t = turbulence(c / across, (lam / along)[:, None], table, n)
-    t -= np.float32(TURBULENCE_MEAN)
-    t *= np.float32(1.0 / TURBULENCE_SPREAD)
+    strands = _profile(c / across, (lam / along)[:, None], table, n)
     length = _profile(c / (FIBRE_LENGTH_PERIOD * across), FIBRE_ROWS[2], table, 2)
     length *= np.float32(FIBRE_LENGTH_SPREAD)
     length += np.float32(1)
-    return _soft_unit(t), length
+    return strands, length
 
 
 def edge_alpha(outline: np.ndarray, strands: np.ndarray, lam: np.ndarray, tex: Any,
