@@ -78,7 +78,12 @@ def test_in_plane_loads_give_the_membrane_criterions_cracks():
     membrane = _cracks("membrane")
     nodes = [[(k, [b[0] for b in breaks]) for k, breaks in run] for run in (membrane, faces)]
     assert nodes[0] == nodes[1]
-    assert np.allclose([b[1:] for _, br in membrane for b in br], [b[1:] for _, br in faces for b in br], rtol=1e-6)
+    # eigenvalues (N) to 1e-6 relative; the unit directions to 1e-7 absolute: a component that is 0 in
+    # exact arithmetic is round-off of the (zero) bending moment, measured up to 1.3e-8 on one machine
+    ev = [[b[1] for _, br in run for b in br] for run in (membrane, faces)]
+    np.testing.assert_allclose(ev[1], ev[0], rtol=1e-6)
+    dirs = [[b[2:] for _, br in run for b in br] for run in (membrane, faces)]
+    np.testing.assert_allclose(dirs[1], dirs[0], rtol=0, atol=1e-7)
 
 
 def test_each_node_takes_the_face_with_the_larger_separation_eigenvalue():
