@@ -163,7 +163,8 @@ def cut_sheet(scene: Scene, mesh: Mesh) -> tuple[Mesh, tuple[crk.Crack, ...]]:
     """The step-0 mesh with the scene's [[sheet.cuts]] cut in (rest space, before any load is
     snapped) and their cracks (birth step 0). Each cut starts at the node nearest its first point
     and is advanced break by break, from its tip towards the next polyline point, until the tip
-    passes the cut's last point (a tip within half an element of it counts)."""
+    passes the cut's last point (a tip within half an element of it, or beyond it along the last
+    segment, counts)."""
     if not scene.sheet.cuts:
         return mesh, ()
     if not np.array_equal(mesh.pos, mesh.rest):
@@ -180,8 +181,11 @@ def cut_sheet(scene: Scene, mesh: Mesh) -> tuple[Mesh, tuple[crk.Crack, ...]]:
         for _ in range(100000):  # bounded: every pass cuts at least one element or stops
             m = breaking.mesh
             p = m.rest[node]
-            # Aim at the next polyline point not yet passed (within half an element).
-            while target < len(pts) and np.linalg.norm(pts[target] - p) < 0.5 * h:
+            # Aim at the next polyline point not yet passed: within half an element of it, or beyond it
+            # along its segment (a tip on a jittered mesh can land past the point, and aiming back
+            # would cut backwards).
+            while target < len(pts) and (np.linalg.norm(pts[target] - p) < 0.5 * h
+                                         or float((pts[target] - p) @ (pts[target] - pts[target - 1])) <= 0.0):
                 target += 1
             if target >= len(pts):
                 break

@@ -441,3 +441,19 @@ def test_a_box_clamp_holds_both_sides_of_a_cut_through_it():
         inside = label == piece
         assert (inside & last.state.fixed).any()
         assert np.abs(last.state.x[inside, 1] - last.rest[inside, 1]).max() < 0.02
+
+
+def test_a_slit_on_a_jittered_mesh_stops_at_its_end_point():
+    """A slit from the top edge of a 32 × 80 mm strip down to (16, 50) mm on a jittered mesh at
+    resolution 30: its tip had landed 1.9 mm past the end point, not within half an element of it,
+    and the cut turned back ("does not advance"). Now it stops there: the crack runs within one
+    element of the slit's line and its tip is within one element of the end point."""
+    from pipeline.sim.anchors import cut_sheet
+    from pipeline.sim.simulate import initial_mesh
+
+    scene = shell_scene(0.032, 0.08, 30, {}, sheet={"mesh": "jittered", "cuts": [{"points": [[0.016, 0.08], [0.016, 0.05]]}]})
+    mesh, (crack,) = cut_sheet(scene, initial_mesh(scene))
+    h = 0.08 / 30
+    points = np.array([mesh.rest_of(g) for g in crack.groups])
+    assert np.abs(points[:, 0] - 0.016).max() < h
+    assert np.linalg.norm(points[np.argmin(points[:, 1])] - [0.016, 0.05]) < h
