@@ -1,7 +1,7 @@
 """`python -m pipeline plot SCENE`: the step records (OUT/sim/step_NNNN.json) drawn as a lab test
 would be — the reaction force of every anchor against its grip's displacement (or against the step
-without grips) and the energies against time — into OUT/plots/{forces,energy}.png, with the numbers
-beside them in OUT/plots/loads.csv. Needs matplotlib (`make setup` installs it, extra `plot`)."""
+without grips), with Γ t / 2 drawn when the scene has a `fracture_energy` Γ, and the energies against
+time — into OUT/plots/{forces,energy}.png, with the numbers beside them in OUT/plots/loads.csv. Needs matplotlib (`make setup` installs it, extra `plot`)."""
 from __future__ import annotations
 
 import json
@@ -87,6 +87,10 @@ def plot(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> l
         elif grips == 0:
             name = "ground" if entry["kind"] == "ground" else f"[[loads.{entry['kind']}]][{entry['index'] + 1}]"
             ax.plot(table[:, 0], force, label=name)
+    gamma = scene.material.fracture_energy if scene.simulation.mechanics == "shell" else None
+    if gamma is not None:  # the trouser test's steady tear force (README "Tearing energy")
+        ax.axhline(gamma * scene.material.thickness / 2.0, color="k", linestyle="--", linewidth=1.0,
+                   label=f"Γ t / 2 = {gamma * scene.material.thickness / 2.0:.3g} N (trouser test)")
     ax.set_xlabel("grip displacement (mm)" if grips else "step")
     ax.set_ylabel("reaction force |R| (N)")
     ax.set_title(f"{scene.name}: reaction forces")
@@ -100,7 +104,7 @@ def plot(scene: Scene, out: str | Path, log: Callable[[str], None] = print) -> l
     timed = not np.isnan(table[:, 1]).all()
     x = table[:, 1] if timed else table[:, 0]
     keys = ("membrane", "bending", "kinetic", "gravity")
-    keys += ("contact",) if any("contact" in rec["energy"] for rec in records) else ()
+    keys += tuple(k for k in ("contact", "springs") if any(k in rec["energy"] for rec in records))
     for key in keys:
         ax.plot(x, [rec["energy"].get(key, 0.0) for rec in records], label=key)
     ax.plot(x, [sum(rec["energy"].values()) for rec in records], "k--", label="total")

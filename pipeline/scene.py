@@ -109,6 +109,12 @@ MATERIAL_KEYS = (
         "is the paper's τ (the default mesh's cell size)", _positive, "> 0"),
     Key("density", "float", 800.0, "kg/m³", "shell only: mass density ρ (80 g/m² office paper at 0.1 mm); the mass "
         "per area ρ t carries inertia and gravity", _positive, "> 0", shell_only=True),
+    Key("fracture_energy", "float", None, "J/m²", "shell only: Γ, the energy a tear dissipates per unit crack area "
+        "(office paper of the order of 1e4; a trouser test tears at F = Γ t / 2). The node the paper's criterion "
+        "picks (largest separation eigenvalue, fibre law and formation as for τ) breaks when its break, relaxed, "
+        "releases at least Γ t ℓ (ℓ the rest length of crack it adds); replaces `toughness`, `criterion` and "
+        "`reference_length` (README \"Tearing energy\")", _positive, "Γ > 0", optional=True, absent="none (τ)",
+        shell_only=True),
 )
 
 SIMULATION_KEYS = (
@@ -293,7 +299,11 @@ class GripPoint:
     `displacement` (m per step, (dx, dy, dz)) times its load curve `keys` (as for forces), a
     prescribed (Dirichlet) displacement instead of a force. Instead of a displacement per step a grip
     may follow `path` ((t, dx, dy, dz), ...): its offset from the rest position at step t, linear in
-    between and clamped outside (then `displacement` is None)."""
+    between and clamped outside (then `displacement` is None); each path point is (t, dx, dy, dz, rx,
+    ry, rz), the last three a rotation vector (degrees) about the grip's centre (`grip_centre`) applied
+    before the offset (0 when the scene gives 4 numbers). With `stiffness` k (shell only) its nodes
+    are not prescribed but pulled towards their targets by springs of total stiffness k (N/m), split by
+    nodal area: a compliant hand or load train."""
 
     at: tuple[float, float] | None
     displacement: tuple[float, float, float] | None
@@ -301,7 +311,8 @@ class GripPoint:
     keys: tuple[tuple[float, float], ...] | None = None
     radius: float = 0.0  # m: every node within it is gripped (0: the nearest node only)
     box: Box | None = None
-    path: tuple[tuple[float, float, float, float], ...] | None = None
+    path: tuple[tuple[float, ...], ...] | None = None
+    stiffness: float | None = None  # N/m: a spring (a hand, a testing machine's load train) instead of rigid
 
 
 @dataclass(frozen=True)
@@ -503,7 +514,7 @@ def _parse_keys(path: str, keypath: str, value: Any) -> tuple[tuple[float, float
 _LOAD_ENTRIES = {  # kind: (required keys, optional keys); "at" may be replaced by "box"
     "fixed": (("at",), ("radius", "box")),
     "force": (("at", "force"), ("keys", "radius", "box")),
-    "grip": (("at", "displacement"), ("keys", "radius", "box", "path")),
+    "grip": (("at", "displacement"), ("keys", "radius", "box", "path", "stiffness")),
 }
 _MISSING = {"at": "[x, y] in m (or a box = [[xmin, ymin], [xmax, ymax]])", "force": "[fx, fy] or [fx, fy, fz] in N",
             "displacement": "[dx, dy] or [dx, dy, dz] in m per step (or a path = [[t, dx, dy, dz], ...])"}
@@ -530,16 +541,18 @@ def _parse_box(path: str, keypath: str, value: Any) -> Box:
                      "expected [[xmin, ymin], [xmax, ymax]] in m with xmin ≤ xmax and ymin ≤ ymax")
 
 
-def _parse_path(path: str, keypath: str, value: Any) -> tuple[tuple[float, float, float, float], ...]:
-    """A grip path: a non-empty list of [t, dx, dy, dz] (or [t, dx, dy]) with strictly increasing t."""
+def _parse_path(path: str, keypath: str, value: Any) -> tuple[tuple[float, ...], ...]:
+    """A grip path: a non-empty list of [t, dx, dy, dz] (or [t, dx, dy], or [t, dx, dy, dz, rx, ry, rz]
+    with a rotation vector in degrees) with strictly increasing t; each point padded to 7 numbers."""
     ok = (isinstance(value, list) and len(value) > 0
-          and all(isinstance(p, list) and len(p) in (3, 4) and all(_is_number(x) for x in p) for p in value))
+          and all(isinstance(p, list) and len(p) in (3, 4, 7) and all(_is_number(x) for x in p) for p in value))
     if ok:
-        pts = tuple(tuple(float(x) for x in p) + (() if len(p) == 4 else (0.0,)) for p in value)
+        pts = tuple(tuple(float(x) for x in p) + (0.0,) * (7 - len(p)) for p in value)
         if all(b[0] > a[0] for a, b in zip(pts, pts[1:])):
             return pts
     raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
-                     "expected a list of [t, dx, dy, dz] (t = step number, increasing; offsets from rest in m)")
+                     "expected a list of [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] (t = step number, "
+                     "increasing; offsets from rest in m; rotation vector in degrees)")
 
 
 def _parse_loads(path: str, table: Any, sheet: Any, shell: bool) -> Loads:
@@ -550,6 +563,7 @@ def _parse_loads(path: str, table: Any, sheet: Any, shell: bool) -> Loads:
             raise SceneError(f"{path}: [loads].{k}: unknown key (known: {', '.join(_LOAD_ENTRIES)})")
     parsed: dict[str, list] = {kind: [] for kind in _LOAD_ENTRIES}
     radius_key = Key("radius", "float", 0.0, "m", "", _non_negative, "≥ 0")
+    stiffness_key = Key("stiffness", "float", None, "N/m", "", _positive, "> 0")
     for kind, (required, optional) in _LOAD_ENTRIES.items():
         entries = table.get(kind, [])
         if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
@@ -588,12 +602,21 @@ def _parse_loads(path: str, table: Any, sheet: Any, shell: bool) -> Loads:
                     route = _parse_path(path, f"{where}.path", e["path"])
                     if not shell and any(p[3] != 0.0 for p in route):
                         raise SceneError(f"{path}: {where}.path: a grip path {_PLANAR}")
+                    if not shell and any(any(p[4:]) for p in route):
+                        raise SceneError(f"{path}: {where}.path: a grip rotation needs [simulation] mechanics = "
+                                         "\"shell\" (the paper's grips translate)")
                 else:
                     d = _parse_vector(path, f"{where}.displacement", e["displacement"], "m per step")
                     if d[2] != 0.0 and not shell:
                         raise SceneError(f"{path}: {where}.displacement = {_fmt(e['displacement'])}: a grip "
                                          f"moving {_PLANAR}")
-                parsed[kind].append(GripPoint(at, d, where, keys, radius, box, route))
+                stiffness = None
+                if "stiffness" in e:
+                    if not shell:
+                        raise SceneError(f"{path}: {where}.stiffness: a spring grip needs [simulation] mechanics = "
+                                         "\"shell\" (the paper's grips are prescribed displacements)")
+                    stiffness = _coerce(path, f"{where}.stiffness", stiffness_key, e["stiffness"])
+                parsed[kind].append(GripPoint(at, d, where, keys, radius, box, route, stiffness))
     fixed, grips = parsed["fixed"], parsed["grip"]
     if not shell and len(fixed) + len(grips) < 2:
         what = f"{len(fixed)} fixed point(s)" + (f" and {len(grips)} grip(s)" if grips else "")
@@ -773,7 +796,15 @@ def key_table_markdown() -> str:
                 "component needs the shell. |")
     rows.append("| `[[loads.grip]] keys` | list of [t, scale] | (scale 1) | step, | load curve of the grip's "
                 "displacement, as for forces. |")
-    rows.append("| `[[loads.grip]] path` | list of [t, dx, dy, dz] | (none) | step, m | instead of `displacement`: "
-                "the grip's offset from its rest position at step t, linear in between, clamped outside (t "
-                "increasing); in the shell the offset is reached linearly over each step's substeps. |")
+    rows.append("| `[[loads.grip]] path` | list of [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] | (none) | step, m, "
+                "deg | instead of `displacement`: the grip's offset from its rest position at step t, linear in "
+                "between, clamped outside (t increasing); in the shell the offset is reached linearly over each "
+                "step's substeps. Shell only: rx, ry, rz turn the grip by that rotation vector (degrees, world "
+                "axes, interpolated component-wise) about its centre (its box's centre or `at`) before the "
+                "offset; a turning grip holds its nodes, not the director at its border. |")
+    rows.append("| `[[loads.grip]] stiffness` | float | (rigid) | N/m | shell only: the grip's nodes are not "
+                "prescribed but pulled towards their targets by springs of this total stiffness, split by nodal "
+                "area (a compliant hand, a testing machine's load train; README \"Tearing energy\"); its reaction "
+                "is the springs' pull and the step record's energy gains \"springs\". A spring grip holds no "
+                "director. Allowed: > 0. |")
     return "\n".join(rows)

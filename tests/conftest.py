@@ -1,6 +1,7 @@
 """Shared test helpers, each defined here once: the repository root, runners for the CLIs and make,
 the scene builder (scenes derived through the parser with `Scene.replace`, never by editing TOML
-text) and a scene writer, the simulation loop the physics tests run, and for the render tests the
+text) and a scene writer, the simulation loop the physics tests run (and `simulated`, a run shared by
+the tests that read it), and for the render tests the
 Mitsuba variant chosen at run time (TEARSHEET_VARIANT overrides) and rendering to arrays. Farm-only
 helpers live in tests/farm/helpers.py (loaded below as a plugin for its fixtures)."""
 from __future__ import annotations
@@ -140,6 +141,21 @@ def run_steps(scene: Scene, steps: int | None = None):
         if s.index > 0:
             reports.append(s.report)
     return state, reports
+
+
+_SIMULATED: dict = {}
+
+
+def simulated(scene: Scene) -> list:
+    """Every step (pipeline.sim.stage.Step, 0..steps) of `scene`, simulated once per test session and
+    shared by the tests that read the same simulation (keyed by the digest of the sections the
+    simulation reads): the shipped scenes' runaway check and the trouser test's physics read one run."""
+    from pipeline.sim.stage import simulate
+
+    key = scene.stage_digest("simulate")
+    if key not in _SIMULATED:
+        _SIMULATED[key] = list(simulate(scene))
+    return _SIMULATED[key]
 
 
 # --- FEM -----------------------------------------------------------------------------------------

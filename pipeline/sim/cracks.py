@@ -44,6 +44,11 @@ class CrackSides:
         return bool(self.left[0] == self.right[0]), bool(self.left[-1] == self.right[-1])
 
 
+def total_length(cracks: tuple[Crack, ...]) -> float:
+    """Rest-space length (m) of all cracks: the sum of their arc-length spans."""
+    return float(sum(c.s[-1] - c.s[0] for c in cracks))
+
+
 def _rest_distance(mesh: Mesh, g0: int, g1: int) -> float:
     d = mesh.rest_of(g1) - mesh.rest_of(g0)
     return float(np.hypot(d[0], d[1]))

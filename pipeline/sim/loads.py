@@ -1,5 +1,5 @@
 """Loads over the step sequence: load curves that scale a force or a grip's displacement per step,
-and grip paths (offsets from rest per step).
+and grip paths (offsets from rest and rotations per step).
 
 A load curve is a list of keys (t, scale) with increasing t; t is the step number k (the simulation
 is static per step and has no physical time, paper §2), the scale is linear between keys and
@@ -24,7 +24,7 @@ def curve_scales(curves: tuple, k: int) -> np.ndarray:
     return np.array([curve_scale(c, k) for c in curves], dtype=np.float64)
 
 
-def path_offset(path: tuple[tuple[float, float, float, float], ...], k: float) -> np.ndarray:
+def path_offset(path: tuple[tuple[float, ...], ...], k: float) -> np.ndarray:
     """(3,) offset (m) from rest of a grip path at step k ≥ 1: linear between its [t, dx, dy, dz]
     points, clamped to the first / last point's offset outside them. Step 0 is the unloaded sheet,
     so the offset there is 0 whatever the path says."""
@@ -32,6 +32,33 @@ def path_offset(path: tuple[tuple[float, float, float, float], ...], k: float) -
         return np.zeros(3)
     t = np.array([p[0] for p in path])
     return np.array([np.interp(float(k), t, np.array([p[i] for p in path])) for i in (1, 2, 3)])
+
+
+def path_rotation(path: tuple[tuple[float, ...], ...], k: float) -> np.ndarray:
+    """(3,) rotation vector (rad) of a grip path at step k: its points' [rx, ry, rz] (degrees)
+    interpolated component-wise like the offset (0 at step 0)."""
+    if k <= 0:
+        return np.zeros(3)
+    t = np.array([p[0] for p in path])
+    return np.radians([np.interp(float(k), t, np.array([p[i] for p in path])) for i in (4, 5, 6)])
+
+
+def grip_rotations(grips: tuple, k: float) -> np.ndarray:
+    """(g, 3) rotation vectors (rad) of every grip at step k (0 without a path)."""
+    return np.array([path_rotation(g.path, k) if g.path is not None else np.zeros(3) for g in grips]).reshape(-1, 3)
+
+
+def rotates(grip) -> bool:
+    """True when the grip's path turns it somewhere."""
+    return grip.path is not None and any(any(p[4:]) for p in grip.path)
+
+
+def grip_centre(grip) -> np.ndarray:
+    """(3,) m: the point a grip turns about, its box's centre or its `at`, on the rest sheet (z = 0)."""
+    if grip.box is not None:
+        (x0, y0), (x1, y1) = grip.box
+        return np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.0])
+    return np.array([grip.at[0], grip.at[1], 0.0])
 
 
 def grip_increment(grip, k: int) -> np.ndarray:

@@ -103,6 +103,7 @@ class StepReport:
     loads: tuple = ()  # the step record's per-load reactions (pipeline.sim.record)
     energy: dict = field(default_factory=dict)  # J, the step record's energies
     newton: tuple = ()  # per substep {"iterations", "residual"} (shell); empty for a linear solve
+    tear: tuple = ()  # shell with fracture_energy: per trial break {"node", "length", "released", "needed", "kept", ...}
 
 
 def initial_mesh(scene: Scene) -> Mesh:

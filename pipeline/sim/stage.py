@@ -131,17 +131,24 @@ def step_record(scene: Scene, s: Step) -> dict:
     """The step record (DESIGN.md): per load its reaction (N, the force the support exerts on the
     sheet; for a force load the force applied), the energies (J) and the Newton iterations and final
     residual of every substep (empty for the paper's linear solve). A shell scene with a ground or
-    contact also records the barrier energy ("contact") and, with a ground, its reaction."""
+    contact also records the barrier energy ("contact") and, with a ground, its reaction; one with
+    spring grips their energy ("springs"); one with `fracture_energy` every trial break ("tear": node,
+    crack length added (m), energy released and needed (J), kept, relaxation iterations)."""
     sim = scene.simulation
     r = s.report
-    contact = sim.mechanics == "shell" and (sim.ground is not None or sim.contact)
-    keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if contact else ())
+    shell = sim.mechanics == "shell"
+    contact = shell and (sim.ground is not None or sim.contact)
+    springs = shell and any(g.stiffness is not None for g in scene.loads.grip)
+    keys = ("membrane", "bending", "kinetic", "gravity") + (("contact",) if contact else ()) + (("springs",) if springs else ())
     energy = {k: float(r.energy.get(k, 0.0)) for k in keys}
     record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}
     if sim.mechanics == "shell":
         record["time"] = s.index * sim.time_step if sim.integrator == "implicit_euler" else None
     record.update({"loads": list(r.loads) if r.loads else zero_loads(scene), "energy": energy,
-                   "newton": list(r.newton), "versions": stage_versions(STAGE)})
+                   "newton": list(r.newton)})
+    if shell and scene.material.fracture_energy is not None:
+        record["tear"] = list(r.tear)
+    record["versions"] = stage_versions(STAGE)
     return record
 
 

@@ -17,7 +17,7 @@ from pipeline.sim.sanity import motion_problem, published_problem, sheet_problem
 from pipeline.sim.solver import factorize
 from pipeline.sim.stage import simulate
 from pipeline.tolerances import TOL
-from tests.conftest import ROOT, run_cli, scene_with, write_scene
+from tests.conftest import ROOT, run_cli, scene_with, simulated, write_scene
 from tests.sim.test_robust_random import random_scene
 
 
@@ -159,7 +159,7 @@ def test_no_shipped_scene_runs_away(name):
     scene = load_scene(ROOT / "scenes" / f"{name}.toml")
     diag = np.hypot(scene.sheet.width, scene.sheet.height)
     previous, last = None, -1
-    for s in simulate(scene):  # a StageError here fails the test
+    for s in simulated(scene):  # a StageError here fails the test
         pos = s.state.mesh.pos
         if previous is not None:
             assert np.hypot(*(pos[:len(previous)] - previous).T).max() <= TOL.runaway_step * diag, s.index

@@ -35,22 +35,46 @@ from typing import Callable
 import numpy as np
 
 from pipeline.scene import Scene
+from pipeline.sim import cracks as crk
 from pipeline.sim.anchors import cut_sheet, load_reactions, lumped_areas, resolve_loads
 from pipeline.sim.fem import elasticity_matrix, voigt_tensor
+from pipeline.sim.fracture import Break, toughness_principal
 from pipeline.sim.formation import element_factor, make_formation
-from pipeline.sim.loads import curve_scales, grip_offsets
-from pipeline.sim.material import orthotropic_law
-from pipeline.sim.mesh import Mesh, components, frozen
+from pipeline.sim.loads import curve_scales, grip_centre, grip_offsets, grip_rotations
+from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
+from pipeline.sim.mesh import Mesh, components, frozen, signed_areas
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
 from pipeline.sim.shell.contact import SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
+from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
-from pipeline.sim.simulate import StepReport, apply_breaks, fracture_candidates, initial_mesh, separation_fields
+from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, nodal_average,
+                                   separation_fields)
 
 # A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
 RUNAWAY_DIAGONALS = 1.0e3
+# Newton iterations that relax the best trial break (`_tear_by_energy`): Newton only lowers the
+# potential, so the release is a lower bound. Measured on the trouser test (resolution 24, the tip's
+# straight-on trial): 3.020 mJ after 10 iterations, 3.361 after 20, 3.366 after 40 and after 120;
+# the next frame's Newton finishes the relaxation of a kept break.
+RELAX_ITERATIONS = 20
+# Newton iterations that rank the trial breaks; the FINALISTS best are then relaxed fully
+# (`_tear_by_energy`). Three iterations release only 30–40 % of the converged energy, and not in the
+# same proportion for every trial (trouser test, resolution 30: 37 % straight on, 31 % turned by
+# 30°), so the best two go on: with one alone a turned trial was relaxed while the straight one
+# would have broken, and the force overshot by 20 % before the next break.
+SCREEN_ITERATIONS = 3
+FINALISTS = 2
+# A break that released less than it needs is extended by a second one (the lookahead of
+# `_tear_by_energy`) only if it released at least this fraction: the pair must make up the rest, and
+# single-node releases spread by about ±15 % of their mean on the meshes measured (grid: 1.00 and
+# 0.86 of the trouser test's 2 F ℓ on its two kinds of node). Below it the lookahead would cost a
+# relaxation every frame of a loading phase for nothing.
+LOOKAHEAD_FLOOR = 0.8
+# The turns off straight on that a crack tip's trial breaks also try (`_tear_candidates`).
+KINK_DEGREES = 30.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,10 +124,11 @@ def make_energy(scene: Scene, mesh: Mesh, fixed_load: np.ndarray, fixed: np.ndar
     """The shell energy of `mesh`, with the edges of every face that lies wholly inside one clamp
     (its three corners held by the same [[loads.fixed]] or [[loads.grip]] entry: a box or radius
     clamp two or more nodes deep) clamped to the rest normal, so such a clamp holds rotations as
-    well as positions; a grip entry translates as one, so its director stays +z. A point anchor or a
+    well as positions; a grip entry translates as one, so its director stays +z (a spring grip,
+    `stiffness`, and a grip whose path turns it hold no director: their nodes alone). A point anchor or a
     line of anchored nodes (a zero-width box) has no such face and stays a pin or a hinge.
     fixed_load, grip: (n,) int64 entry per node (−1: none); fixed: (n,) bool."""
-    label = np.where(fixed, fixed_load, np.where(grip >= 0, len(scene.loads.fixed) + grip, -1))
+    label = np.where(fixed, fixed_load, np.where(clamping_grips(scene, grip), len(scene.loads.fixed) + grip, -1))
     corners = label[mesh.tris]
     held = (corners[:, 0] >= 0) & (corners[:, 0] == corners[:, 1]) & (corners[:, 0] == corners[:, 2])
     faces = shell_topology(mesh.tris, mesh.n_nodes).edge_faces
@@ -167,12 +192,26 @@ def published_problem(state: ShellState, report: StepReport) -> str | None:
     return None
 
 
-def _anchor_targets(scene: Scene, state: ShellState, offsets: np.ndarray) -> np.ndarray:
-    """(n, 3) targets of the anchored nodes (rest lifted to z = 0, plus their grip's offset)."""
+def _pose(scene: Scene, k: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grips' (g, 3) offsets (m) and (g, 3) rotation vectors (rad) at step k."""
+    return grip_offsets(scene.loads.grip, k), grip_rotations(scene.loads.grip, k)
+
+
+def _anchor_targets(scene: Scene, state: ShellState, pose: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """(n, 3) targets of the anchored nodes: rest lifted to z = 0; a gripped node turned by its grip's
+    rotation about the grip's centre, then moved by its offset (`pose`: offsets, rotation vectors)."""
+    offsets, rotations = pose
     target = np.column_stack([state.mesh.rest, np.zeros(state.mesh.n_nodes)])
     gripped = state.grip >= 0
     if gripped.any():
-        target[gripped] += offsets[state.grip[gripped]]
+        g = state.grip[gripped]
+        if np.any(rotations):
+            from scipy.spatial.transform import Rotation
+
+            centre = np.array([grip_centre(gp) for gp in scene.loads.grip])[g]
+            matrices = Rotation.from_rotvec(rotations).as_matrix()[g]
+            target[gripped] = centre + np.einsum("kij,kj->ki", matrices, target[gripped] - centre)
+        target[gripped] += offsets[g]
     return target
 
 
@@ -232,6 +271,61 @@ def worse_face_fields(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickne
     return zeta, (np.where(second, l1, l0), np.where(second[:, None], e1, e0)), np.where(second, s1, s0)
 
 
+@dataclass(frozen=True)
+class _Frame:
+    """What a frame's solves share on one sheet: mass (n,) kg, applied forces and gravity f (3n,) N,
+    gravity alone (n, 3) N,
+    the free dofs, the held nodes of a static sheet (and their piece count), the prescribed nodes
+    moved to their targets (`pin`), the ground and each node's spring-grip stiffness (n,) N/m."""
+
+    mass: np.ndarray
+    f_total: np.ndarray
+    f_gravity: np.ndarray
+    free: np.ndarray
+    held: np.ndarray
+    n_held: int
+    pin: np.ndarray
+    ground: object
+    spring_k: np.ndarray
+
+
+def _frame(scene: Scene, state: ShellState, k: int) -> _Frame:
+    sim, mat = scene.simulation, scene.material
+    mesh, energy = state.mesh, state.energy
+    n = mesh.n_nodes
+    area = lumped_areas(mesh)
+    mass = mat.density * mat.thickness * area
+    f_applied, f_gravity = _applied_forces(scene, state, mass, k)
+    held, n_held = _held_nodes(state) if sim.integrator == "static" else (np.zeros(n, dtype=bool), 0)
+    rigid = state.fixed | rigid_grips(scene, state.grip)
+    free = np.ones(energy.n_dofs, dtype=bool)
+    free[:3 * n] = ~np.repeat(rigid | held, 3)
+    free[energy.clamped_edge_dofs] = False
+    ground = ground_for(sim.ground, mat.thickness, mass, np.asarray(sim.gravity, np.float64), ~(rigid | held))
+    return _Frame(mass=mass, f_total=(f_applied + f_gravity).ravel(), f_gravity=f_gravity, free=free, held=held, n_held=n_held,
+                  pin=rigid & ~held, ground=ground, spring_k=spring_stiffness(scene, state.grip, area) * ~held)
+
+
+def _terms(frame: _Frame, state: ShellState, target: np.ndarray) -> tuple:
+    """Newton's barrier-like terms: the ground, the sheet's contact, the spring grips towards `target`."""
+    nodes = np.flatnonzero(frame.spring_k > 0)
+    springs = (GripSprings(nodes, frame.spring_k[nodes], target[nodes], state.mesh.n_nodes),) if len(nodes) else ()
+    return tuple(c for c in (frame.ground, state.sheet_contact) if c is not None) + springs
+
+
+def _criterion(scene: Scene, energy: ShellEnergy, q: np.ndarray, x: np.ndarray) -> tuple:
+    """The paper's criterion fields in rest space on the membrane stress or the worse of the faces."""
+    if scene.simulation.fracture_stress == "faces":
+        return worse_face_fields(energy, q, x, scene.material.thickness)
+    return _separation(energy, voigt_tensor(energy.membrane_stress(x)), scene.material.thickness)
+
+
+def _rebuilt(scene: Scene, state: ShellState, mesh: Mesh, arrays: dict, phi: np.ndarray) -> tuple:
+    """The energy, carried edge dofs and contact of the sheet `mesh` a break made from `state`'s."""
+    energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
+    return energy, energy.carry_edge_dofs(state.energy.topology, phi), make_sheet_contact(scene, mesh)
+
+
 def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
     """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
     the step number) when Newton meets a system it cannot solve."""
@@ -239,16 +333,10 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     t0 = time.perf_counter()
     mesh, energy = state.mesh, state.energy
     n = mesh.n_nodes
-    mass = mat.density * mat.thickness * lumped_areas(mesh)
-    f_applied, f_gravity = _applied_forces(scene, state, mass, k)
-    f_total = (f_applied + f_gravity).ravel()
+    fr = _frame(scene, state, k)
+    mass, f_total, free, held, n_held, ground = fr.mass, fr.f_total, fr.free, fr.held, fr.n_held, fr.ground
     static = sim.integrator == "static"
-    held, n_held = _held_nodes(state) if static else (np.zeros(n, dtype=bool), 0)
-    prescribed_nodes = state.anchored | held
-    free = np.ones(energy.n_dofs, dtype=bool)
-    free[:3 * n] = ~np.repeat(prescribed_nodes, 3)
-    free[energy.clamped_edge_dofs] = False
-    before, after = grip_offsets(scene.loads.grip, k - 1), grip_offsets(scene.loads.grip, k)
+    before, after = _pose(scene, k - 1), _pose(scene, k)
     h = sim.time_step / sim.substeps
     element_size = float(np.sqrt(2.0 * energy.area.mean()))
     factorizer = state.factorizer or Factorizer()
@@ -256,11 +344,11 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     q = np.concatenate([x.ravel(), state.phi])
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
-    ground = ground_for(sim.ground, mat.thickness, mass, np.asarray(sim.gravity, np.float64), ~prescribed_nodes)
-    contacts = tuple(c for c in (ground, state.sheet_contact) if c is not None)
+    terms, inertia = (), None
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
-        target = _anchor_targets(scene, state, before + s * (after - before))
+        target = _anchor_targets(scene, state, tuple(b + s * (a - b) for b, a in zip(before, after)))
+        terms = _terms(fr, state, target)
         q_start = q.copy()
         inertia = None
         if not static:
@@ -275,10 +363,9 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
                 start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
             q[:3 * n] = np.where(free[:3 * n], start.ravel(), q[:3 * n])  # start from the predictor
         xq = q[:3 * n].reshape(n, 3)
-        pin = state.anchored & ~held
-        xq[pin] = target[pin]
+        xq[fr.pin] = target[fr.pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
-                          element_size, factorizer, contacts)
+                          element_size, factorizer, terms)
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
@@ -293,50 +380,265 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
 
     # Reactions: the force the supports exert on the sheet is ∇Φ at the prescribed nodes (the free
     # dofs' ∇Φ is 0 at the solution: the supports supply what the prescribed ones lack), which
-    # includes the inertia and damping of the prescribed nodes' own mass in the last substep.
-    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1, contacts)
-    loads = load_reactions(scene, grad_phi[:3 * n].reshape(n, 3), held, state.fixed, state.fixed_load, state.grip,
+    # includes the inertia and damping of the prescribed nodes' own mass in the last substep; a
+    # spring grip's is its springs' pull.
+    _, grad_phi, _, parts = objective(energy, q, f_total, inertia, 1, terms)
+    support = grad_phi[:3 * n].reshape(n, 3).copy()
+    springs = [t for t in terms if isinstance(t, GripSprings)]
+    spring_energy = 0.0
+    if springs:
+        support[springs[0].nodes] = springs[0].force(x)[springs[0].nodes]
+        spring_energy = springs[0].terms(x, 0)[0]
+    loads = load_reactions(scene, support, held, state.fixed, state.fixed_load, state.grip,
                            _scaled_forces(scene, state, k), state.force_load)
     kinetic = 0.5 * float(np.sum(mass[:, None] * v * v))
     x0 = np.column_stack([mesh.rest, np.zeros(n)])
-    gravity_potential = -float(np.sum(f_gravity * (x - x0)))
+    gravity_potential = -float(np.sum(fr.f_gravity * (x - x0)))
     energies = {"membrane": parts["membrane"], "bending": parts["bending"], "kinetic": kinetic,
                 "gravity": gravity_potential}
-    if contacts:
-        energies["contact"] = parts["contact"]
+    if ground is not None or state.sheet_contact is not None:
+        energies["contact"] = parts["contact"] - spring_energy
+    if springs:
+        energies["springs"] = spring_energy
     if ground is not None:
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    # The paper's criterion in rest space on the membrane stress or the worse of the sheet's faces.
-    if sim.fracture_stress == "faces":
-        zeta, principal, sigma_max = worse_face_fields(energy, q, x, mat.thickness)
-    else:
-        zeta, principal, sigma_max = _separation(energy, voigt_tensor(energy.membrane_stress(x)), mat.thickness)
-    zeta_max = principal[0]
-    formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
-    candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer)
     t2 = time.perf_counter()
-    values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": zeta_max, "sigma_max": sigma_max}
-    breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
-    cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
-    new_mesh, arrays = breaking.finish()
-    t3 = time.perf_counter()
-    if done:
-        new_energy = make_energy(scene, new_mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
-        phi = new_energy.carry_edge_dofs(energy.topology, phi)
-        factorizer = Factorizer()  # a new pattern: a new analysis
-        sheet_contact = make_sheet_contact(scene, new_mesh)
+    tear = ()
+    if mat.fracture_energy is None:
+        # The paper's criterion: every candidate above τ is cut, the next frame relaxes the cuts.
+        zeta, principal, sigma_max = _criterion(scene, energy, q, x)
+        formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
+        candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
+        t2 = time.perf_counter()
+        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max}
+        breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
+        cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
+        new_mesh, arrays = breaking.finish()
+        if done:
+            new_energy, phi, sheet_contact = _rebuilt(scene, state, new_mesh, arrays, phi)
+            factorizer = Factorizer()  # a new pattern: a new analysis
+        else:
+            new_energy, sheet_contact = energy, state.sheet_contact
+        new_state = replace(frame_state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]),
+                            phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
+                            fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
+                            factorizer=factorizer, sheet_contact=sheet_contact)
+        zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
     else:
-        new_energy, sheet_contact = energy, state.sheet_contact
-    new_state = replace(state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]), phi=frozen(np.array(phi)),
-                        energy=new_energy, fixed=arrays["fixed"], fixed_load=arrays["fixed_load"],
-                        grip=arrays["grip"], cracks=cracks, factorizer=factorizer, sheet_contact=sheet_contact)
-    t4 = time.perf_counter()
+        new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
+        new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi))
+    t3 = time.perf_counter()
     seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
-               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2, "arrays": t4 - t3}
-    report = StepReport(step=k, zeta_max=arrays["zeta_max"], sigma_max=arrays["sigma_max"],
+               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2}
+    report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max,
                         broken=done[0] if done else None, crack_id=ids[0] if ids else None, breaks=tuple(done),
                         crack_ids=tuple(ids), held_pieces=n_held, seconds=seconds, loads=loads, energy=energies,
-                        newton=tuple(newton))
+                        newton=tuple(newton), tear=tuple(tear))
     return new_state, report
+
+
+def _gamma_factor(scene: Scene, scale: np.ndarray, node: int, normal: np.ndarray) -> float:
+    """τ(n)/τ at `node` for the opening normal n: the fibre toughness law (pipeline.sim.material) and
+    the node's formation `scale`, by which Γ is scaled like τ."""
+    mat = scene.material
+    along, across = toughness_pair(mat)
+    f = fibre_direction(mat)
+    return float(scale[node] * (across * (normal @ f) ** 2 + along * (normal[0] * f[1] - normal[1] * f[0]) ** 2)
+                 / mat.toughness)
+
+
+def _tear_candidates(scene: Scene, mesh: Mesh, cracks: tuple, zeta: np.ndarray,
+                     crack_id: int | None = None) -> list[tuple[Break, float]]:
+    """The trial breaks of `fracture_energy` and the factor τ(n)/τ on Γ of each: the node the paper's
+    criterion picks without a threshold (the largest load ratio μ, pipeline.sim.fracture.
+    toughness_principal; the largest λ_max(ζ) on an isotropic, uniform sheet) along its direction,
+    and every crack tip inside the sheet along its own ζ direction, straight on, and straight on
+    turned by ±KINK_DEGREES (Griffith's maximum energy release picks among them: under out-of-plane
+    shear the membrane ζ at a tip is neither largest nor well directed, measured on the trouser test:
+    the tip ranked 25th–79th, its eigenvector flipping between the slit's line and across it). With
+    `crack_id` only that crack's tips (a lookahead's second break)."""
+    mat = scene.material
+    formation = make_formation(scene.simulation.seed, mat.formation_amplitude, mat.formation_length)
+    factor = element_factor(formation, mesh.rest, mesh.tris)
+    n = mesh.n_nodes
+    area = np.abs(signed_areas(mesh.rest, mesh.tris))
+    scale = np.ones(n) if factor is None else nodal_average(mesh.tris, factor, area, n)
+    along, across = toughness_pair(mat)
+    mu, normal = toughness_principal(zeta, along * scale, across * scale, fibre_direction(mat))
+    used = np.zeros(n, dtype=bool)
+    used[mesh.tris.ravel()] = True
+    top = int(np.argmax(np.where(used, mu, -np.inf)))
+    trials = [(top, np.array([-normal[top][1], normal[top][0]]))] if crack_id is None else []
+    if cracks:
+        index = crk.edge_index(mesh)
+        for c in cracks:  # loops over the cracks (a handful), not over nodes
+            if crack_id is not None and c.id != crack_id:
+                continue
+            sd = crk.sides(c, mesh, index)
+            for end, is_tip in enumerate(sd.tips()):
+                if not is_tip or len(c.groups) < 2:
+                    continue
+                node = int(sd.left[-1] if end else sd.left[0])
+                a, b = (c.groups[-2], c.groups[-1]) if end else (c.groups[1], c.groups[0])
+                ahead = mesh.rest_of(b) - mesh.rest_of(a)
+                ahead = ahead / np.linalg.norm(ahead)
+                e = normal[node]
+                for d in (np.array([-e[1], e[0]]), ahead, _turned(ahead, KINK_DEGREES), _turned(ahead, -KINK_DEGREES)):
+                    if not any(i == node and abs(d[0] * w[1] - d[1] * w[0]) < 0.17 and d @ w > 0 for i, w in trials):
+                        trials.append((node, d))
+    out = []
+    for node, d in trials:
+        nv = np.array([d[1], -d[0]])
+        out.append((Break(node=node, eigenvalue=float(nv @ zeta[node] @ nv), direction=d),
+                    _gamma_factor(scene, scale, node, nv)))
+    return out
+
+
+def _turned(d: np.ndarray, degrees: float) -> np.ndarray:
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+
+
+@dataclass
+class _Trial:
+    """A trial break of `_tear_by_energy`: the cut sheet with its inertia, terms and frame, its dofs q
+    (relaxed so far), the crack ids of the cut, the crack length it added (m) and Newton's iterations
+    so far."""
+
+    state: ShellState
+    inertia: Inertia | None
+    terms: tuple
+    frame: _Frame
+    q: np.ndarray
+    cut_ids: list
+    length: float
+    iterations: int = 0
+
+
+def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
+    """The sheet cut by `brk` (unrelaxed), or None when the remesher cannot cut there."""
+    values = {"x": state.x, "v": state.v, "fixed": state.fixed}
+    if inertia is not None:
+        values.update(x_hat=inertia.x_hat, x_start=inertia.x_start)
+    breaking = Breaking(state.mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
+    cracks, cut, cut_ids = apply_breaks(scene, breaking, (brk,), state.cracks, k)
+    if not cut:
+        return None
+    mesh, arrays = breaking.finish()
+    energy, phi, sheet_contact = _rebuilt(scene, state, mesh, arrays, state.phi)
+    trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], phi=phi, energy=energy, fixed=arrays["fixed"],
+                    fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks, factorizer=Factorizer(),
+                    sheet_contact=sheet_contact)
+    fr = _frame(scene, trial, k)
+    t_inertia = None
+    if inertia is not None:
+        phi_start = energy.carry_edge_dofs(state.energy.topology, inertia.q_start[3 * state.mesh.n_nodes:])
+        q_start = np.concatenate([arrays["x_start"].ravel(), phi_start])
+        K_start = energy.evaluate(q_start, order=2, project=True).hess if inertia.beta > 0 else None
+        t_inertia = replace(inertia, mass=fr.mass, x_hat=arrays["x_hat"], x_start=arrays["x_start"],
+                            q_start=q_start, K_start=K_start)
+    return _Trial(state=trial, inertia=t_inertia, terms=_terms(fr, trial, _anchor_targets(scene, trial, pose)),
+                  frame=fr, q=np.concatenate([trial.x.ravel(), phi]), cut_ids=list(cut_ids),
+                  length=crk.total_length(cracks) - crk.total_length(state.cracks))
+
+
+def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
+    """`iterations` more Newton iterations on the trial's sheet (every free dof, the loads as they
+    are); returns the potential after them (J)."""
+    sim = scene.simulation
+    energy, fr = trial.state.energy, trial.frame
+    result = minimize(energy, trial.q, fr.free, fr.f_total, trial.inertia, sim.newton_tolerance, iterations,
+                      float(np.sqrt(2.0 * energy.area.mean())), trial.state.factorizer, trial.terms)
+    trial.q, trial.iterations = result.q, trial.iterations + result.iterations
+    return objective(energy, result.q, fr.f_total, trial.inertia, 0, trial.terms)[0]
+
+
+def _relaxed_state(scene: Scene, trial: _Trial) -> ShellState:
+    """The trial's sheet at its relaxed positions (velocities of the frame's last substep)."""
+    n = trial.state.mesh.n_nodes
+    x = trial.q[:3 * n].reshape(n, 3)
+    h = scene.simulation.time_step / scene.simulation.substeps
+    v = (x - trial.inertia.x_start) / h if trial.inertia is not None else np.zeros_like(x)
+    return replace(trial.state, x=x, v=v, phi=trial.q[3 * n:])
+
+
+def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, potential: float,
+                zeta: np.ndarray, tear: list, crack_id: int | None = None, needed_before: float = 0.0):
+    """Screen every candidate break of `state` (SCREEN_ITERATIONS), relax the FINALISTS best up to
+    RELAX_ITERATIONS and return the best of them as (break, record, trial), or None. Releases are
+    measured from `potential`, the potential before the first break of a lookahead; needed_before
+    (J) is what its earlier breaks need. Every trial's record is appended to `tear`."""
+    sim, mat = scene.simulation, scene.material
+    screen = min(SCREEN_ITERATIONS, sim.newton_iterations)
+    trials = []
+    for brk, ratio in _tear_candidates(scene, state.mesh, state.cracks, zeta, crack_id):  # a few trials
+        trial = _cut(scene, state, k, inertia, pose, brk)
+        if trial is None or trial.length <= 0.0:
+            continue
+        needed = needed_before + mat.fracture_energy * ratio * mat.thickness * trial.length
+        record = {"node": brk.node, "direction": [float(c) for c in brk.direction], "length": trial.length,
+                  "released": potential - _relax(scene, trial, screen), "needed": needed, "kept": False}
+        record["iterations"] = trial.iterations
+        tear.append(record)
+        trials.append((brk, record, trial))
+    trials.sort(key=lambda t: -t[1]["released"] / t[1]["needed"])  # stable: candidate order on ties
+    more = min(RELAX_ITERATIONS, sim.newton_iterations) - screen
+    for _, record, trial in trials[:FINALISTS]:
+        if more > 0 and trial.iterations == screen:  # not converged yet
+            record["released"] = potential - _relax(scene, trial, more)
+        record["iterations"] = trial.iterations
+    if not trials:
+        return None
+    return max(trials[:FINALISTS], key=lambda t: t[1]["released"] / t[1]["needed"])
+
+
+def _tear_by_energy(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple):
+    """`[material] fracture_energy` Γ: Griffith's criterion on the paper's candidates, over a finite
+    advance of one or two breaks (README "Tearing energy"). Each trial break (`_tear_candidates`) is
+    cut by the remesher from the same sheet and the cut sheet relaxed by SCREEN_ITERATIONS of Newton
+    on the frame's last substep (every free dof, the loads as they are: prescribed grips stay where
+    they are, spring grips keep pulling); the FINALISTS trials whose potential fell most per
+    Γ(n) t ℓ (ℓ the rest length of crack it added) are relaxed up to RELAX_ITERATIONS, and the best
+    is kept if its potential fell by at least Γ(n) t ℓ. If it fell by less, but by at least
+    LOOKAHEAD_FLOOR of that, the best is extended by the best second break at the tips of the crack
+    it grew (the lookahead), and the two are kept if together they released at least what they need
+    together: a single node's release depends on the mesh around it (on the grid of alternating
+    diagonals the two kinds of node release 1.00 and 0.86 × the trouser test's 2 F ℓ), and a crack
+    that can only advance one node at a time is held back by the weaker kind. Otherwise the sheet stays uncut. Kept breaks are followed by new trials on the
+    relaxed sheet, up to `max_breaks_per_step` kept breaks. Returns the state, the breaks and crack
+    ids, the step record's "tear" entries (every trial; a lookahead's second record's "released" and
+    "needed" are the pair's) and the final sheet's ζ and σ maxima per node."""
+    sim = scene.simulation
+    terms = _terms(_frame(scene, state, k), state, _anchor_targets(scene, state, pose))
+    q = np.concatenate([state.x.ravel(), state.phi])
+    zeta, principal, sigma_max = _criterion(scene, state.energy, q, state.x)
+    done, ids, tear = [], [], []
+    while len(done) < sim.max_breaks_per_step:  # loops over this step's kept breaks
+        potential = objective(state.energy, q, _frame(scene, state, k).f_total, inertia, 0, terms)[0]
+        best = _best_trial(scene, state, k, inertia, pose, potential, zeta, tear)
+        if best is None:
+            break
+        chain = [best]
+        ratio = best[1]["released"] / best[1]["needed"]
+        if LOOKAHEAD_FLOOR <= ratio < 1.0 and len(done) + 2 <= sim.max_breaks_per_step:
+            _, record, trial = best
+            relaxed = _relaxed_state(scene, trial)
+            second = _best_trial(scene, relaxed, k, trial.inertia, pose, potential,
+                                 _criterion(scene, relaxed.energy, trial.q, relaxed.x)[0], tear,
+                                 crack_id=trial.cut_ids[0], needed_before=record["needed"])
+            if second is None:
+                break
+            chain.append(second)
+        if chain[-1][1]["released"] < chain[-1][1]["needed"]:
+            break
+        for brk, record, trial in chain:
+            record["kept"] = True
+            done.append(brk)
+            ids.extend(trial.cut_ids)
+        trial = chain[-1][2]
+        state, inertia, terms, q = _relaxed_state(scene, trial), trial.inertia, trial.terms, trial.q
+        zeta, principal, sigma_max = _criterion(scene, state.energy, q, state.x)
+    return state, done, ids, tear, principal[0], sigma_max

@@ -1,0 +1,147 @@
+"""Tearing the shell by energy (`[material] fracture_energy`) and the spring grips it is tested with
+(`[[loads.grip]] stiffness`), each against an answer computed apart from the code:
+
+- a sheet hung from a spring grip over all of it translates by its weight / k, uniformly (each node's
+  spring share equals its weight share), and the grip's reaction is the weight;
+- the trouser tear test: a slit strip whose legs are pulled apart out of plane tears along the slit's
+  line at the steady force F = Γ t / 2 (the energy balance of 180° legs: a crack length da needs the
+  grips to move apart by 2 da), within 20 %, and that force converges under refinement;
+- the key errors name the key.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import load_scene, parse_scene
+from pipeline.scene import SceneError
+from pipeline.sim.stage import simulate
+from tests.conftest import ROOT, simulated
+
+E, NU, T, RHO, G = 4.0e9, 0.3, 1.0e-4, 800.0, 9.81
+
+
+def test_a_sheet_on_a_spring_grip_sinks_by_its_weight_over_k():
+    """Static, gravity −z, one spring grip (k = 2 N/m) over the whole 4 × 2 cm sheet: weight
+    M g = ρ t A g = 6.28e-4 N, so every node sinks by M g / k = 0.314 mm and the sheet stays flat
+    (no strain: the membrane and bending energies stay ~0); the reaction is (0, 0, M g); the springs
+    hold ½ k (M g / k)². Tolerances: 1e-6 relative (Newton stops at 1e-9 m updates)."""
+    k, w, h = 2.0, 0.04, 0.02
+    scene = parse_scene({
+        "sheet": {"width": w, "height": h, "resolution": 8},
+        "material": {"youngs_modulus": E, "poisson_ratio": NU, "thickness": T, "density": RHO},
+        "loads": {"grip": [{"box": [[0.0, 0.0], [w, h]], "path": [[0, 0, 0, 0]], "stiffness": k}]},
+        "simulation": {"mechanics": "shell", "integrator": "static", "steps": 1, "substeps": 1,
+                       "newton_tolerance": 1e-9},
+    }, "spring_hang")
+    last = list(simulate(scene))[-1]
+    weight = RHO * T * w * h * G
+    sink = weight / k
+    np.testing.assert_allclose(last.state.x[:, 2], -sink, rtol=1e-6)
+    np.testing.assert_allclose(last.state.x[:, :2], last.state.mesh.rest, atol=1e-12)
+    (grip,) = [x["reaction"] for x in last.report.loads if x["kind"] == "grip"]
+    np.testing.assert_allclose(grip, [0.0, 0.0, weight], rtol=1e-6, atol=1e-12)
+    assert last.report.energy["springs"] == pytest.approx(0.5 * k * sink**2, rel=1e-6)
+    assert last.report.energy["membrane"] < 1e-12 * weight * sink
+
+
+def _trouser(resolution: int):
+    """scenes/trouser_test.toml at `resolution` (grid: the slit lies on a grid line when the strip's
+    0.4 × resolution cells across are even), simulated once per test session (tests.conftest.
+    simulated: resolution 30 is the shipped scene, which the runaway check reads too). Returns
+    (element size h (m) along the strip, scene, steps)."""
+    scene = load_scene(ROOT / "scenes" / "trouser_test.toml")
+    if scene.sheet.resolution != resolution:
+        scene = scene.replace({"sheet": {"resolution": resolution}})
+    return scene.sheet.height / resolution, scene, simulated(scene)
+
+
+def _tear_numbers(scene, steps) -> dict:
+    """The tear's growth beyond the slit (m), the largest distance of a crack point from the slit's
+    line (m), the steady force (N: the mean grip force |Fz| over the steps from the first kept break
+    on, the force each step starts its trials at) and the predicted Γ t / 2."""
+    mat = scene.material
+    first = next(s.index for s in steps if any(t["kept"] for t in s.report.tear))
+    force = [abs(s.report.loads[0]["reaction"][2]) for s in steps[first:]]
+    mesh = steps[-1].state.mesh
+    points = np.array([mesh.rest_of(g) for c in steps[-1].state.cracks for g in c.groups])
+    slit = scene.sheet.cuts[0].points
+    return {"growth": sum(c.s[-1] - c.s[0] for c in steps[-1].state.cracks) - abs(slit[1][1] - slit[0][1]),
+            "off_line": float(np.abs(points[:, 0] - slit[0][0]).max()),
+            "plateau": float(np.mean(force)), "predicted": mat.fracture_energy * mat.thickness / 2.0}
+
+
+@pytest.mark.slow
+def test_trouser_tear_runs_along_the_slit_at_gamma_t_over_2():
+    """Resolution 30 (h = 2.7 mm): the tear grows more than 2 cm, no crack point leaves the slit's
+    line by more than one element (on the grid it stays on it), and the steady force is within 20 %
+    of Γ t / 2 = 0.5 N (measured +8.9 %)."""
+    h, scene, steps = _trouser(30)
+    t = _tear_numbers(scene, steps)
+    assert t["growth"] > 0.02
+    assert t["off_line"] <= h
+    assert t["plateau"] == pytest.approx(t["predicted"], rel=0.2)
+
+
+@pytest.mark.slow
+def test_each_kept_break_released_what_it_needs():
+    """Every trial's `needed` is Γ t ℓ (an isotropic, uniform sheet: Γ(n) = Γ; a lookahead's second
+    record adds the first's); every kept break released at least that, alone or, when it fell short,
+    together with the kept break after it (the lookahead pair, whose second record holds the pair's
+    totals). The first break, from the slit's tip, releases the trouser balance's 2 F ℓ (the grips'
+    springs lengthen by ℓ each at the force F) to within 12 % (measured 0.977 at this resolution)."""
+    _, scene, steps = _trouser(30)
+    mat = scene.material
+    kept = []
+    for s in steps[1:]:  # step 0 is the unloaded sheet: no loads, no trials
+        force = abs(s.report.loads[0]["reaction"][2])
+        for t in s.report.tear:
+            own = mat.fracture_energy * mat.thickness * t["length"]
+            assert t["needed"] >= own * (1 - 1e-12)
+            if t["kept"]:
+                kept.append((t, force))
+    assert len(kept) >= 5
+    first, force = kept[0]
+    assert 0.88 <= first["released"] / (2.0 * force * first["length"]) <= 1.0
+    i = 0
+    while i < len(kept):  # loops over the kept breaks (tens)
+        t = kept[i][0]
+        if t["released"] < t["needed"]:
+            pair = kept[i + 1][0]
+            assert pair["needed"] > t["needed"] and pair["released"] >= pair["needed"]
+            i += 2
+        else:
+            i += 1
+
+
+@pytest.mark.slow
+def test_trouser_force_converges_under_refinement():
+    """Resolutions 20, 30, 40 (h = 4, 2.7, 2 mm): every run stays on the slit's line, and the steady
+    force's error against Γ t / 2 falls with every refinement, fitted as a rate in h. Measured: +10.3,
+    +8.9, +8.3 %, rate 0.31; as e = e∞ + c h: e∞ = 6.3 %, c = 1.0 %/mm (the finite jump of the
+    springs, k ℓ / 2F, is 7.3 / 4.8 / 3.6 % of it; the rest is the mesh's two kinds of node)."""
+    errors, sizes = [], []
+    for resolution in (20, 30, 40):
+        h, scene, steps = _trouser(resolution)
+        t = _tear_numbers(scene, steps)
+        assert t["off_line"] <= h
+        errors.append(t["plateau"] / t["predicted"] - 1.0)
+        sizes.append(h)
+    assert all(e > 0 for e in errors)  # from above: a break only happens once it releases enough
+    assert errors[0] > errors[1] > errors[2], f"errors {errors} at h {sizes}"
+    rate = np.polyfit(np.log(sizes), np.log(errors), 1)[0]
+    assert rate > 0.2, f"errors {errors} at h {sizes}: rate {rate:.2f}"
+
+
+def test_scene_errors_name_the_new_keys():
+    paper = {"sheet": {"resolution": 4}, "loads": {"fixed": [{"at": [0.0, 0.0]}, {"at": [0.297, 0.0]}]}}
+    with pytest.raises(SceneError, match=r"\[material\]\.fracture_energy"):
+        parse_scene({**paper, "material": {"fracture_energy": 1e4}}, "x")
+    grip = {"at": [0.1, 0.1], "displacement": [0.0, 0.001], "stiffness": 5.0}
+    with pytest.raises(SceneError, match=r"\[\[loads.grip\]\]\[1\]\.stiffness"):
+        parse_scene({**paper, "loads": {"fixed": [{"at": [0.0, 0.0]}], "grip": [grip]}}, "x")
+    shell = {"simulation": {"mechanics": "shell"}}
+    with pytest.raises(SceneError, match=r"\[\[loads.grip\]\]\[1\]\.stiffness = -5.0, expected > 0"):
+        parse_scene({**shell, "loads": {"grip": [{**grip, "stiffness": -5}]}}, "x")
+    with pytest.raises(SceneError, match=r"\[material\]\.fracture_energy = 0.0, expected Γ > 0"):
+        parse_scene({**shell, "material": {"fracture_energy": 0}}, "x")
