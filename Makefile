@@ -119,12 +119,14 @@ farm: $(VENV)/.installed ## SCENE's jobs on ENGINE=local|slurm|openjd (PARTITION
 	$(PY) -m farm run $(SCENE) --engine $(ENGINE) --out $(OUT) $(FARM_FLAGS)
 
 # --- README previews: contact sheets of the example scenes, stills of the shots -----------------
-PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull hand_tear
+PREVIEW_SCENES := default fibre formation mesh_independent ramp_grip multi_break drape shell_pull hand_tear trouser_test
 PREVIEW_EVERY  := 5
 # rendered at their own settings, not at preview quality (4 spp is too noisy on a hanging sheet)
-PREVIEW_FULL   := drape shell_pull hand_tear
+PREVIEW_FULL   := drape shell_pull hand_tear trouser_test
 # every step rendered, and the animation (GIF) copied beside the contact sheet
 PREVIEW_ANIMATED := hand_tear
+# the force plot (python -m pipeline plot) copied as docs/previews/<scene>_forces.png
+PREVIEW_PLOTS  := trouser_test
 # scene:step, rendered at the scene's own (full) settings
 STILL_SHOTS    := closeup:12 backlit:40
 previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example scenes (every 5th step, preview quality but PREVIEW_FULL), stills of the shots
@@ -141,6 +143,8 @@ previews: $(VENV)/.installed ## docs/previews/: contact sheets of the example sc
 	  cp $$out/preview/contact_sheet.png docs/previews/$$s.png; echo "docs/previews/$$s.png"; \
 	  case " $(PREVIEW_ANIMATED) " in *" $$s "*) cp $$out/preview/animation.gif docs/previews/$$s.gif; \
 	    echo "docs/previews/$$s.gif";; esac; \
+	  case " $(PREVIEW_PLOTS) " in *" $$s "*) $(PY) -m pipeline plot scenes/$$s.toml --out $$out > /dev/null; \
+	    cp $$out/plots/forces.png docs/previews/$${s}_forces.png; echo "docs/previews/$${s}_forces.png";; esac; \
 	done
 	@set -e; for shot in $(STILL_SHOTS); do \
 	  s=$${shot%%:*}; k=$${shot##*:}; out=build/previews/$$s; rm -rf $$out; \
