@@ -214,6 +214,10 @@ def markdown(results: dict) -> str:
         from .shell import markdown_rows
 
         lines += markdown_rows(results["shell"])
+    if results.get("tearing"):
+        from .shell import markdown_tear_rows
+
+        lines += markdown_tear_rows(results["tearing"])
     tex = results.get("texture")
     if tex:
         lines += ["", "## Texture", "",
@@ -276,6 +280,16 @@ def main(argv: list[str] | None = None) -> int:
     for r in results["shell"]:
         print(f"shell: {r['triangles']} triangles: {r['total']:.3f} s/frame, {r['iterations']:.0f} Newton iterations",
               flush=True)
+    from .shell import bench_tear_frames
+
+    # hand_tear at its own resolution (quick), and at ≈ 10k and 50k triangles, with and without contact
+    cases = ((30, False), (30, True)) if quick else ((30, False), (30, True), (87, False), (87, True), (194, False))
+    results["tearing"] = []
+    for res, contact in cases:
+        r = bench_tear_frames(res, contact, frames=6 if res < 50 and not quick else (2 if res > 100 else 3))
+        results["tearing"].append(r)
+        print(f"tearing: {r['triangles']} triangles{' with contact' if contact else ''}: {r['total']:.2f} s/frame, "
+              f"{r['trials']:.0f} trial breaks, {r['breaks']} breaks", flush=True)
     default_out = args.out / "default"
     results["texture"] = bench_texture(default_out, repeats=2 if quick else 5)
     print(f"texture: {results['texture']['turbulence_mtexel_per_s']:.1f} Mtexel/s, "

@@ -25,12 +25,49 @@ def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
         rows.append({"iterations": sum(x["iterations"] for x in s.report.newton),
                      "factorizations": sec["factorizations"], "assembly": sec["newton_assembly"],
                      "solve": sec["newton_solve"], "line_search": sec["newton_line_search"],
-                     "total": sec["newton"] + sec["tensor"] + sec["remesh"] + sec["arrays"],
+                     "total": sec["newton"] + sec["tensor"] + sec["remesh"],
                      "converged": all(x["converged"] for x in s.report.newton)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "factorizations", "assembly",
                                                                 "solve", "line_search", "total")}
     return {"resolution": resolution, "nodes": n, "triangles": m, "substeps": scene.simulation.substeps,
             "frames": len(rows), "all_converged": all(r["converged"] for r in rows), **med}
+
+
+def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
+    """Per frame of scenes/hand_tear.toml at `resolution` (its first `frames` frames, the first left
+    out), with or without `[simulation] contact`: Newton iterations of the frame, trial and kept
+    breaks, the trials' relaxation iterations and seconds (the whole `fracture_energy` loop:
+    cutting, relaxing, the criterion), the frame's seconds; medians over the frames, and the total of
+    breaks."""
+    scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
+        {"sheet": {"resolution": resolution}, "simulation": {"steps": frames, "contact": contact}},
+        name=f"bench_tear_r{resolution}")
+    rows, m = [], 0
+    for s in simulate(scene):
+        m = s.state.mesh.n_tris
+        if s.index < 2:
+            continue
+        sec, tear = s.seconds, s.report.tear
+        rows.append({"iterations": sum(x["iterations"] for x in s.report.newton), "trials": len(tear),
+                     "breaks": len(s.report.breaks), "relax_iterations": sum(t.get("iterations", 0) for t in tear),
+                     "tearing": sec["remesh"], "newton": sec["newton"],
+                     "total": sec["newton"] + sec["tensor"] + sec["remesh"]})
+    med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
+                                                                "tearing", "newton", "total")}
+    return {"resolution": resolution, "triangles": m, "contact": contact, "frames": len(rows),
+            "breaks": sum(r["breaks"] for r in rows), **med}
+
+
+def markdown_tear_rows(rows: list[dict]) -> list[str]:
+    lines = ["", "## Tearing, per frame (scenes/hand_tear.toml; median frame)", "",
+             "| triangles | contact | Newton iterations | trial breaks | relaxation iterations | tearing s | "
+             "Newton s | frame s | breaks in all |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['triangles']} | {'yes' if r['contact'] else 'no'} | {r['iterations']:.0f} | "
+                     f"{r['trials']:.0f} | {r['relax_iterations']:.0f} | {r['tearing']:.2f} | {r['newton']:.2f} | "
+                     f"{r['total']:.2f} | {r['breaks']} |")
+    return lines
 
 
 def markdown_rows(rows: list[dict]) -> list[str]:
