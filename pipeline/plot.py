@@ -1,7 +1,8 @@
 """`python -m pipeline plot SCENE`: the step records (OUT/sim/step_NNNN.json) drawn as a lab test
 would be — the reaction force of every anchor against its grip's displacement (or against the step
 without grips), with Γ t / 2 drawn when the scene has a `fracture_energy` Γ, and the energies against
-time — into OUT/plots/{forces,energy}.png, with the numbers beside them in OUT/plots/loads.csv. Needs matplotlib (`make setup` installs it, extra `plot`)."""
+time — into OUT/plots/{forces,energy}.png, with the numbers beside them in OUT/plots/loads.csv.
+Needs matplotlib (`make setup` installs it, extra `plot`)."""
 from __future__ import annotations
 
 import json

@@ -110,10 +110,11 @@ MATERIAL_KEYS = (
     Key("density", "float", 800.0, "kg/m³", "shell only: mass density ρ (80 g/m² office paper at 0.1 mm); the mass "
         "per area ρ t carries inertia and gravity", _positive, "> 0", shell_only=True),
     Key("fracture_energy", "float", None, "J/m²", "shell only: Γ, the energy a tear dissipates per unit crack area "
-        "(office paper of the order of 1e4; a trouser test tears at F = Γ t / 2). The node the paper's criterion "
-        "picks (largest separation eigenvalue, fibre law and formation as for τ) breaks when its break, relaxed, "
-        "releases at least Γ t ℓ (ℓ the rest length of crack it adds); replaces `toughness`, `criterion` and "
-        "`reference_length` (README \"Tearing energy\")", _positive, "Γ > 0", optional=True, absent="none (τ)",
+        "(office paper of the order of 1e4; a trouser test tears at F = Γ t / 2). Trial breaks (the node the paper's "
+        "criterion picks, and each crack tip in four directions; fibre law and formation scale Γ as they scale τ) "
+        "are cut and relaxed, and the best is kept when it releases at least Γ t ℓ (ℓ the rest length of crack "
+        "it adds); replaces `toughness`, `criterion` and `reference_length` (README \"Tearing energy\")",
+        _positive, "Γ > 0", optional=True, absent="none (τ)",
         shell_only=True),
 )
 
