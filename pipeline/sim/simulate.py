@@ -177,11 +177,12 @@ def local_element_size(mesh: Mesh) -> np.ndarray:
     return np.sqrt(2.0 * np.divide(total, count, out=np.zeros(mesh.n_nodes), where=count > 0))
 
 
-def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None
+def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None, by_length: bool = True
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-node toughness (n,) along and across the fibres (N) and (n,) local element size h (m):
     τ_along, τ_across of pipeline.sim.material, times the area-weighted formation factor of the node's
-    triangles, times h/h_ref for the "length_scaled" criterion."""
+    triangles, times h/h_ref for the "length_scaled" criterion (unless by_length is False: the shell's
+    `fracture_energy`, which scales Γ by τ(n)/τ and reads no criterion)."""
     mat = scene.material
     n = mesh.n_nodes
     h = local_element_size(mesh)
@@ -189,7 +190,7 @@ def node_toughness(scene: Scene, mesh: Mesh, factor: np.ndarray | None
     if factor is not None:
         area = np.abs(signed_areas(mesh.rest, mesh.tris))
         scale = nodal_average(mesh.tris, factor, area, n)
-    if mat.criterion == "length_scaled":
+    if by_length and mat.criterion == "length_scaled":
         scale = scale * h / mat.reference_length
     along, across = toughness_pair(mat)
     return along * scale, across * scale, h

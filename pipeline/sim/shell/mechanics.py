@@ -41,8 +41,8 @@ from pipeline.sim.fem import elasticity_matrix, voigt_tensor
 from pipeline.sim.fracture import Break, toughness_principal
 from pipeline.sim.formation import element_factor, make_formation
 from pipeline.sim.loads import curve_scales, grip_centre, grip_offsets, grip_rotations
-from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
-from pipeline.sim.mesh import Mesh, components, frozen, signed_areas
+from pipeline.sim.material import fibre_direction, orthotropic_law
+from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
 from pipeline.sim.shell.contact import SheetContact, ground_for
@@ -50,7 +50,7 @@ from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
-from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, nodal_average,
+from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
                                    separation_fields)
 
 # A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
@@ -274,9 +274,9 @@ def worse_face_fields(energy: ShellEnergy, q: np.ndarray, x: np.ndarray, thickne
 @dataclass(frozen=True)
 class _Frame:
     """What a frame's solves share on one sheet: mass (n,) kg, applied forces and gravity f (3n,) N,
-    gravity alone (n, 3) N,
-    the free dofs, the held nodes of a static sheet (and their piece count), the prescribed nodes
-    moved to their targets (`pin`), the ground and each node's spring-grip stiffness (n,) N/m."""
+    gravity alone (n, 3) N, the free dofs, the held nodes of a static sheet (and their piece count),
+    the prescribed nodes moved to their targets (`pin`), the ground and each node's spring-grip
+    stiffness (n,) N/m."""
 
     mass: np.ndarray
     f_total: np.ndarray
@@ -440,13 +440,13 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     return new_state, report
 
 
-def _gamma_factor(scene: Scene, scale: np.ndarray, node: int, normal: np.ndarray) -> float:
-    """τ(n)/τ at `node` for the opening normal n: the fibre toughness law (pipeline.sim.material) and
-    the node's formation `scale`, by which Γ is scaled like τ."""
+def _gamma_factor(scene: Scene, tau_along: np.ndarray, tau_across: np.ndarray, node: int, normal: np.ndarray
+                  ) -> float:
+    """τ(n)/τ at `node` for the opening normal n: the fibre toughness law (pipeline.sim.material) with
+    the node's formation, `node_toughness` without length scaling, by which Γ is scaled like τ."""
     mat = scene.material
-    along, across = toughness_pair(mat)
     f = fibre_direction(mat)
-    return float(scale[node] * (across * (normal @ f) ** 2 + along * (normal[0] * f[1] - normal[1] * f[0]) ** 2)
+    return float((tau_across[node] * (normal @ f) ** 2 + tau_along[node] * (normal[0] * f[1] - normal[1] * f[0]) ** 2)
                  / mat.toughness)
 
 
@@ -464,10 +464,8 @@ def _tear_candidates(scene: Scene, mesh: Mesh, cracks: tuple, zeta: np.ndarray,
     formation = make_formation(scene.simulation.seed, mat.formation_amplitude, mat.formation_length)
     factor = element_factor(formation, mesh.rest, mesh.tris)
     n = mesh.n_nodes
-    area = np.abs(signed_areas(mesh.rest, mesh.tris))
-    scale = np.ones(n) if factor is None else nodal_average(mesh.tris, factor, area, n)
-    along, across = toughness_pair(mat)
-    mu, normal = toughness_principal(zeta, along * scale, across * scale, fibre_direction(mat))
+    tau_along, tau_across, _ = node_toughness(scene, mesh, factor, by_length=False)
+    mu, normal = toughness_principal(zeta, tau_along, tau_across, fibre_direction(mat))
     used = np.zeros(n, dtype=bool)
     used[mesh.tris.ravel()] = True
     top = int(np.argmax(np.where(used, mu, -np.inf)))
@@ -493,7 +491,7 @@ def _tear_candidates(scene: Scene, mesh: Mesh, cracks: tuple, zeta: np.ndarray,
     for node, d in trials:
         nv = np.array([d[1], -d[0]])
         out.append((Break(node=node, eigenvalue=float(nv @ zeta[node] @ nv), direction=d),
-                    _gamma_factor(scene, scale, node, nv)))
+                    _gamma_factor(scene, tau_along, tau_across, node, nv)))
     return out
 
 
@@ -612,12 +610,13 @@ def _tear_by_energy(scene: Scene, state: ShellState, k: int, inertia: Inertia | 
     ids, the step record's "tear" entries (every trial; a lookahead's second record's "released" and
     "needed" are the pair's) and the final sheet's ζ and σ maxima per node."""
     sim = scene.simulation
-    terms = _terms(_frame(scene, state, k), state, _anchor_targets(scene, state, pose))
+    fr = _frame(scene, state, k)
+    terms = _terms(fr, state, _anchor_targets(scene, state, pose))
     q = np.concatenate([state.x.ravel(), state.phi])
     zeta, principal, sigma_max = _criterion(scene, state.energy, q, state.x)
     done, ids, tear = [], [], []
     while len(done) < sim.max_breaks_per_step:  # loops over this step's kept breaks
-        potential = objective(state.energy, q, _frame(scene, state, k).f_total, inertia, 0, terms)[0]
+        potential = objective(state.energy, q, fr.f_total, inertia, 0, terms)[0]
         best = _best_trial(scene, state, k, inertia, pose, potential, zeta, tear)
         if best is None:
             break
@@ -639,6 +638,6 @@ def _tear_by_energy(scene: Scene, state: ShellState, k: int, inertia: Inertia | 
             done.append(brk)
             ids.extend(trial.cut_ids)
         trial = chain[-1][2]
-        state, inertia, terms, q = _relaxed_state(scene, trial), trial.inertia, trial.terms, trial.q
+        state, inertia, terms, q, fr = _relaxed_state(scene, trial), trial.inertia, trial.terms, trial.q, trial.frame
         zeta, principal, sigma_max = _criterion(scene, state.energy, q, state.x)
     return state, done, ids, tear, principal[0], sigma_max

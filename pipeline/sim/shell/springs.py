@@ -49,20 +49,24 @@ class GripSprings:
         return out
 
 
+def _per_node(scene, per_grip: list, none, grip: np.ndarray) -> np.ndarray:
+    """(n,) the value of each node's [[loads.grip]] entry in `per_grip` (`none` for nodes of no grip).
+    grip: (n,) entry per node (−1: none)."""
+    return np.array(per_grip + [none])[np.where(grip >= 0, grip, len(scene.loads.grip))]
+
+
 def spring_stiffness(scene, grip: np.ndarray, area: np.ndarray) -> np.ndarray:
     """(n,) N/m per node: each spring grip's `stiffness` split over its nodes by lumped area (0 for
     nodes of no spring grip). grip: (n,) entry of [[loads.grip]] per node (−1: none); area: (n,) m²."""
-    k = np.array([g.stiffness or 0.0 for g in scene.loads.grip] + [0.0])
     label = np.where(grip >= 0, grip, len(scene.loads.grip))
-    total = np.bincount(label, weights=area, minlength=len(k))
+    total = np.bincount(label, weights=area, minlength=len(scene.loads.grip) + 1)
     share = np.divide(area, total[label], out=np.zeros_like(area), where=total[label] > 0)
-    return k[label] * share
+    return _per_node(scene, [g.stiffness or 0.0 for g in scene.loads.grip], 0.0, grip) * share
 
 
 def rigid_grips(scene, grip: np.ndarray) -> np.ndarray:
     """(n,) bool: nodes of grips without `stiffness` (prescribed)."""
-    rigid = np.array([g.stiffness is None for g in scene.loads.grip] + [False])
-    return rigid[np.where(grip >= 0, grip, len(scene.loads.grip))]
+    return _per_node(scene, [g.stiffness is None for g in scene.loads.grip], False, grip)
 
 
 def clamping_grips(scene, grip: np.ndarray) -> np.ndarray:
@@ -70,5 +74,4 @@ def clamping_grips(scene, grip: np.ndarray) -> np.ndarray:
     normal): a spring grip or a turning one holds its nodes only."""
     from pipeline.sim.loads import rotates
 
-    clamps = np.array([g.stiffness is None and not rotates(g) for g in scene.loads.grip] + [False])
-    return clamps[np.where(grip >= 0, grip, len(scene.loads.grip))]
+    return _per_node(scene, [g.stiffness is None and not rotates(g) for g in scene.loads.grip], False, grip)
