@@ -15,8 +15,16 @@ damping terms (Φ = E − fᵀx).
 
 Prescribed dofs (fixed and gripped nodes, held pieces) are set to their targets before the first
 iteration and never move; the others are free. Every iteration solves (H_ff + μI) Δ = −g_f with the
-element-wise PSD-projected Hessian (a descent direction) and halves the step until Φ decreases
-(Armijo). μ is a proximal shift, 1e-12 of the largest diagonal entry, that vanishes at the solution
+exact Hessian when that is positive definite, else with the element-wise PSD-projected one (either
+gives a descent direction), and halves the step until Φ decreases (Armijo). The exact Hessian
+first, because the projected one is stiffer than the sheet in its soft bending modes wherever the
+membrane is compressed (the clamped negative curvature of compressed elements is of the order of the
+bending stiffness), and Newton then converges only linearly with full steps: on hand_tear at 192
+triangles (no contact, 3 frames) the exact Hessian was definite at 289 of 320 iterations and the
+frames took 36+23, 20+19 and 17+12 iterations instead of 50+39, 38+38 and 38+44; on drape at 1k
+triangles 41 and 97 instead of 44 and 123. An indefinite exact Hessian costs one factorization more
+(CHOLMOD stops at the first non-positive pivot) and one assembly; the exact assembly is no dearer
+than the projected one (which runs an eigensolver per membrane element). μ is a proximal shift, 1e-12 of the largest diagonal entry, that vanishes at the solution
 (it moves the iterate, not the minimum) and makes the zero-stiffness modes of a static sheet (a flat
 membrane rotating about the line of two anchors) solvable; it grows 100-fold when a factorization
 meets a non-positive pivot. Newton stops when the largest position update is below `tolerance` (m)
@@ -106,9 +114,11 @@ class Factorizer:
         return x
 
 
-def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = ()):
-    """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs, PSD-projected) over
-    all dofs, and the energy's parts ({"membrane", "bending", "contact"}, J). ∇Φ at the prescribed
+def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = (),
+              project: bool | str = PROJECTION):
+    """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs; the elastic part
+    PSD-projected as `project` says: PROJECTION, or False for the exact one) over all dofs, and the
+    energy's parts ({"membrane", "bending", "contact"}, J). ∇Φ at the prescribed
     dofs is the force the supports exert on the sheet. contacts: barrier terms
     (pipeline.sim.shell.contact: the ground, the sheet's own pieces) on the positions."""
     nx = 3 * energy.n_vertices
@@ -123,7 +133,7 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
             contact_grad = g if contact_grad is None else contact_grad + g
         if H is not None:
             contact_hess = H if contact_hess is None else contact_hess + H
-    ev = energy.evaluate(q, order=order, project=PROJECTION)
+    ev = energy.evaluate(q, order=order, project=project)
     value = ev.value - float(f @ x) + barrier
     grad = hess = None
     if order >= 1:
@@ -179,24 +189,22 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         return NewtonResult(q, 0, 0.0, True, 0, timing)
     for it in range(1, max_iterations + 1):
         t0 = time.perf_counter()
-        value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts)
+        value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts, project=False)
         g = grad[idx]
         residual = float(np.abs(g).max())
         H = hess[idx][:, idx].tocsc()
         t1 = time.perf_counter()
         timing["assembly"] += t1 - t0
-        shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
-        for _ in range(8):
-            try:
-                step = factorizer.solve(_plus_diagonal(H, np.full(len(idx), shift)), -g)
-                factorizations += 1
-                break
-            except np.linalg.LinAlgError:
-                factorizations += 1
-                shift = max(shift * 100.0, 1e-300)
-        else:
-            raise StageError("the shell's Newton system is not positive definite even with a large shift "
-                             "(a degenerate sheet or extreme loads)")
+        step = _exact_step(factorizer, H, g)
+        factorizations += 1
+        if step is None:  # the exact Hessian is indefinite here: the projected one
+            t2 = time.perf_counter()
+            timing["solve"] += t2 - t1
+            H = objective(energy, q, f, inertia, 2, contacts)[2][idx][:, idx].tocsc()
+            t1 = time.perf_counter()
+            timing["assembly"] += t1 - t2
+            step, tries = _projected_step(factorizer, H, g)
+            factorizations += tries
         t2 = time.perf_counter()
         timing["solve"] += t2 - t1
         slope = float(g @ step)
@@ -224,6 +232,29 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             _, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
     return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
+
+
+def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray) -> np.ndarray | None:
+    """The Newton step −(H + μI)⁻¹ g with the exact Hessian H of the free dofs (μ the proximal shift),
+    or None when H + μI is not positive definite."""
+    shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
+    try:
+        return factorizer.solve(_plus_diagonal(H, np.full(len(g), shift)), -g)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray) -> tuple[np.ndarray, int]:
+    """The step −(H + μI)⁻¹ g with the projected Hessian H (μ the proximal shift, grown 100-fold
+    while a factorization meets a non-positive pivot) and the number of factorizations it took."""
+    shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
+    for tries in range(1, 9):
+        try:
+            return factorizer.solve(_plus_diagonal(H, np.full(len(g), shift)), -g), tries
+        except np.linalg.LinAlgError:
+            shift = max(shift * 100.0, 1e-300)
+    raise StageError("the shell's Newton system is not positive definite even with a large shift "
+                     "(a degenerate sheet or extreme loads)")
 
 
 def _plus_diagonal(A: sp.spmatrix, d: np.ndarray) -> sp.spmatrix:

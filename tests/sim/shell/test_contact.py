@@ -183,13 +183,14 @@ def test_a_cut_sheet_at_rest_has_no_contact_between_its_coincident_copies():
 
 def _flap_doc(contact: bool, steps: int = 8) -> dict:
     """A strip cut across at x = 5 cm: piece A (x < 5 cm) clamped flat, piece B (soft) gripped at its
-    far end, lifted, swung over A and lowered to 2 mm above it: B's free part comes down on A."""
+    far end, lifted 6 cm (higher than B is long, so B hangs clear of A), carried over A and lowered to
+    2 mm above it: B's hanging part comes down on A."""
     cut = {"points": [[0.05, 0.0], [0.05, 0.04]]}
     return {"sheet": {"width": 0.1, "height": 0.04, "resolution": 20, "cuts": [cut]},
             "material": {"youngs_modulus": 4e7, "poisson_ratio": 0.3, "thickness": T, "density": RHO},
             "loads": {"fixed": [{"box": [[0.0, 0.0], [0.045, 0.04]]}],
                       "grip": [{"box": [[0.095, 0.0], [0.1, 0.04]],
-                                "path": [[0, 0, 0, 0], [2, 0, 0, 0.01], [4, -0.05, 0, 0.01], [5, -0.05, 0, 0.002]]}]},
+                                "path": [[0, 0, 0, 0], [2, 0, 0, 0.06], [4, -0.07, 0, 0.06], [6, -0.07, 0, 0.002]]}]},
             "simulation": {"mechanics": "shell", "steps": steps, "substeps": 2, "damping_mass": 10.0,
                            "contact": contact}}
 
@@ -206,8 +207,8 @@ def _b_below_a(step) -> int:
 
 
 def test_a_torn_piece_swung_over_another_does_not_pass_through_it():
-    """Without contact 68 of B's nodes end up through A (step 8); with it none at any step (B touches
-    A within a frame and bounces off: the only difference between the two runs is the barrier), and
+    """Without contact 66 of B's nodes end up through A (step 8); with it none at any step (B comes
+    down on A and folds over it: the only difference between the two runs is the barrier), and
     the same bytes on a rerun (3 steps)."""
     assert _b_below_a(list(simulate(parse_scene(_flap_doc(False), "flap")))[-1]) > 10
     steps = list(simulate(parse_scene(_flap_doc(True), "flap")))

@@ -45,14 +45,21 @@ def test_a_sheet_on_a_spring_grip_sinks_by_its_weight_over_k():
     assert last.report.energy["membrane"] < 1e-12 * weight * sink
 
 
-def _trouser(resolution: int):
+def _trouser(resolution: int, refine_steps: bool = False):
     """scenes/trouser_test.toml at `resolution` (grid: the slit lies on a grid line when the strip's
     0.4 × resolution cells across are even), simulated once per test session (tests.conftest.
-    simulated: resolution 30 is the shipped scene, which the runaway check reads too). Returns
-    (element size h (m) along the strip, scene, steps)."""
+    simulated: resolution 30 is the shipped scene, which the runaway check reads too). refine_steps:
+    the grips' path in proportionally more steps too (resolution / 30 times the scene's: the same
+    grip travel per element size). Returns (element size h (m) along the strip, scene, steps)."""
     scene = load_scene(ROOT / "scenes" / "trouser_test.toml")
     if scene.sheet.resolution != resolution:
-        scene = scene.replace({"sheet": {"resolution": resolution}})
+        changes = {"sheet": {"resolution": resolution}}
+        if refine_steps:
+            n = round(scene.simulation.steps * resolution / scene.sheet.resolution)
+            scale = n / scene.simulation.steps
+            grips = [dict(g, path=[[p[0] * scale, *p[1:]] for p in g["path"]]) for g in scene.document()["loads"]["grip"]]
+            changes.update(loads={"grip": grips}, simulation={"steps": n})
+        scene = scene.replace(changes)
     return scene.sheet.height / resolution, scene, simulated(scene)
 
 
@@ -75,7 +82,7 @@ def _tear_numbers(scene, steps) -> dict:
 def test_trouser_tear_runs_along_the_slit_at_gamma_t_over_2():
     """Resolution 30 (h = 2.7 mm): the tear grows more than 2 cm, no crack point leaves the slit's
     line by more than one element (on the grid it stays on it), and the steady force is within 20 %
-    of Γ t / 2 = 0.5 N (measured +8.9 %)."""
+    of Γ t / 2 = 0.5 N (measured +12.4 %)."""
     h, scene, steps = _trouser(30)
     t = _tear_numbers(scene, steps)
     assert t["growth"] > 0.02
@@ -116,13 +123,16 @@ def test_each_kept_break_released_what_it_needs():
 
 @pytest.mark.slow
 def test_trouser_force_converges_under_refinement():
-    """Resolutions 20, 30, 40 (h = 4, 2.7, 2 mm): every run stays on the slit's line, and the steady
-    force's error against Γ t / 2 falls with every refinement, fitted as a rate in h. Measured: +10.3,
-    +8.9, +8.3 %, rate 0.31; as e = e∞ + c h: e∞ = 6.3 %, c = 1.0 %/mm (the finite jump of the
-    springs, k ℓ / 2F, is 7.3 / 4.8 / 3.6 % of it; the rest is the mesh's two kinds of node)."""
+    """Resolutions 20, 30, 40 (h = 4, 2.7, 2 mm), the grips' path in 27, 40, 53 steps (the same
+    grip travel per element size: a break is kept in the first frame whose trial releases enough, so
+    the force overshoots the threshold by up to one frame's rise, about 8 % of it per frame here, an
+    error of the load step that refining h alone does not remove; with 40 steps at every resolution
+    the errors were +10.3, +12.4, +11.7 %): every run stays on the slit's line, and the steady force's
+    error against Γ t / 2 falls with every refinement, fitted as a rate in h. Measured: +16.6, +12.4,
+    +9.5 %, rate 0.80; as e = e∞ + c h, e∞ = 2.7 % and c = 3.5 %/mm."""
     errors, sizes = [], []
     for resolution in (20, 30, 40):
-        h, scene, steps = _trouser(resolution)
+        h, scene, steps = _trouser(resolution, refine_steps=True)
         t = _tear_numbers(scene, steps)
         assert t["off_line"] <= h
         errors.append(t["plateau"] / t["predicted"] - 1.0)
@@ -145,3 +155,4 @@ def test_scene_errors_name_the_new_keys():
         parse_scene({**shell, "loads": {"grip": [{**grip, "stiffness": -5}]}}, "x")
     with pytest.raises(SceneError, match=r"\[material\]\.fracture_energy = 0.0, expected Γ > 0"):
         parse_scene({**shell, "material": {"fracture_energy": 0}}, "x")
+
