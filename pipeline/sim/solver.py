@@ -20,9 +20,16 @@
   1058-node sheet in 1.0 ms against SuperLU's 2.9 ms, the 100k-node sheet in 0.42 s against 2.3 s).
 
 All paths solve to the reference's accuracy: tests compare them with "splu" to 1e-8 relative.
+
+A simulation step runs its BLAS on one thread (`one_blas_thread`): CHOLMOD's supernodal factor
+(above SIMPLICIAL_BELOW dofs) sums its blocks in an order that depends on the number of BLAS
+threads, so a 10k-triangle drape frame gave other bytes with OPENBLAS_NUM_THREADS=1 than with 2
+(measured), and a farm job (which sets the thread variables to its core count) would not have
+reproduced a workstation's run.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +42,18 @@ from pipeline.sim.fem import free_system, prescribed_load
 
 PCG_RTOL = 1e-12
 PCG_REFACTOR_ITERATIONS = 40
+
+
+@contextmanager
+def one_blas_thread():
+    """Inside: every BLAS and OpenMP library loaded in the process (numpy's, and the system OpenBLAS
+    that CHOLMOD calls, loaded here first: threadpoolctl sees only loaded libraries) on one thread,
+    whatever the machine's cores or OPENBLAS_NUM_THREADS; restored on exit."""
+    from threadpoolctl import ThreadpoolController
+
+    cholmod_available()
+    with ThreadpoolController().limit(limits=1):
+        yield
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,6 +32,7 @@ from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
 from pipeline.sim import simulate as paper
 from pipeline.sim.simulate import StepReport
+from pipeline.sim.solver import one_blas_thread
 
 STAGE = "simulate"
 
@@ -86,12 +87,14 @@ def simulate(scene: Scene, log: Callable[[str], None] = lambda s: None) -> Itera
     a runaway or inverted sheet: pipeline.sim.sanity) raises StageError "step k/N: ..." instead of
     being yielded, so nothing after the last sane step is ever written."""
     mech = mechanics(scene)
-    state = mech.initial_state(scene, log)
+    with one_blas_thread():
+        state = mech.initial_state(scene, log)
     yield Step(0, state, mech.initial_report(state), {})
     steps = scene.simulation.steps
     for k in range(1, steps + 1):
         try:
-            with np.errstate(all="ignore"):  # a non-finite result is reported below, as one line
+            # one BLAS thread: the same bytes on any machine (pipeline.sim.solver.one_blas_thread)
+            with np.errstate(all="ignore"), one_blas_thread():  # a non-finite result is reported below
                 state, report = mech.step(state, scene, k)
         except StageError as exc:
             raise StageError(f"step {k}/{steps}: {exc}") from None

@@ -52,6 +52,7 @@ from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips,
 from pipeline.sim.shell.topology import shell_topology
 from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
                                    separation_fields)
+from pipeline.tolerances import TOL
 
 # A sheet whose nodes leave this many sheet diagonals around the sheet is reported, not written.
 RUNAWAY_DIAGONALS = 1.0e3
@@ -174,8 +175,10 @@ def initial_report(state: ShellState) -> StepReport:
 
 
 def published_problem(state: ShellState, report: StepReport) -> str | None:
-    """Why the step must not be written: non-finite positions, velocities or criterion values, or a
-    sheet that left RUNAWAY_DIAGONALS sheet diagonals around its rest rectangle."""
+    """Why the step must not be written: non-finite positions, velocities or criterion values, a
+    sheet that left RUNAWAY_DIAGONALS sheet diagonals around its rest rectangle, or a triangle
+    collapsed in current space (its 3D area at or below TOL.min_area_fraction of its rest area:
+    paper hardly stretches, so only a failed solve gets there)."""
     for what, a in (("positions", state.x), ("velocities", state.v), ("ζ maxima", report.zeta_max),
                     ("σ maxima", report.sigma_max)):
         bad = ~np.isfinite(a)
@@ -189,6 +192,13 @@ def published_problem(state: ShellState, report: StepReport) -> str | None:
     if far.max(initial=0.0) > RUNAWAY_DIAGONALS * diag:
         return (f"the sheet ran away: a node is {far.max() / diag:.3g} sheet diagonals from its rest rectangle "
                 f"(more than {RUNAWAY_DIAGONALS:g})")
+    tris, x = state.mesh.tris, state.x
+    current = np.linalg.norm(np.cross(x[tris[:, 1]] - x[tris[:, 0]], x[tris[:, 2]] - x[tris[:, 0]]), axis=1)
+    collapsed = current <= TOL.min_area_fraction * 2.0 * state.energy.area
+    if collapsed.any():
+        where = np.flatnonzero(collapsed)
+        return (f"{len(where)} triangle(s) collapsed in current space, e.g. triangle {int(where[0])} (the shell's "
+                "solve failed; lower time_step or raise substeps)")
     return None
 
 

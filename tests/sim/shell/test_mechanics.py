@@ -323,6 +323,24 @@ def test_same_shell_scene_gives_the_same_bytes_and_valid_steps(tmp_path):
     assert np.abs(first[-1].positions[:, 2]).max() > 1e-3  # it left the plane (m)
 
 
+def test_a_triangle_collapsed_in_current_space_is_not_published():
+    """published_problem refuses a step whose sheet has a triangle of (near) zero 3D area, naming one:
+    node 0 moved onto node 1 collapses the triangles that hold both; the unmoved sheet passes."""
+    from dataclasses import replace
+
+    from pipeline.sim.shell import mechanics
+
+    scene = drape_scene()
+    state = mechanics.initial_state(scene)
+    report = mechanics.initial_report(state)
+    assert mechanics.published_problem(state, report) is None
+    x = np.array(state.x)
+    x[0] = x[1]
+    problem = mechanics.published_problem(replace(state, x=x), report)
+    held = np.count_nonzero((state.mesh.tris == 0).any(axis=1) & (state.mesh.tris == 1).any(axis=1))
+    assert problem is not None and problem.startswith(f"{held} triangle(s) collapsed in current space")
+
+
 # --- 8. torn pieces -------------------------------------------------------------------------------
 
 def torn_strip(integrator: str):

@@ -156,3 +156,84 @@ def test_scene_errors_name_the_new_keys():
     with pytest.raises(SceneError, match=r"\[material\]\.fracture_energy = 0.0, expected Γ > 0"):
         parse_scene({**shell, "material": {"fracture_energy": 0}}, "x")
 
+
+# --- a torn sheet with contact, step by step, on any thread count -----------------------------------
+
+def _small_hand_tear():
+    """scenes/hand_tear.toml shrunk for the per-step checks: resolution 12 (192 triangles), the hands'
+    whole motion in 6 frames instead of 24, contact on, at most 4 breaks a frame: the crack runs from
+    the slit in frames 4–6."""
+    scene = load_scene(ROOT / "scenes" / "hand_tear.toml")
+    grips = [dict(g, path=[g["path"][0], [6, *g["path"][-1][1:]]]) for g in scene.document()["loads"]["grip"]]
+    return scene.replace({"sheet": {"resolution": 12}, "loads": {"grip": grips},
+                          "simulation": {"steps": 6, "contact": True, "max_breaks_per_step": 4}},
+                         name="hand_tear_small")
+
+
+@pytest.mark.slow
+def test_a_torn_sheet_with_contact_stays_valid_and_never_passes_through_itself():
+    """Every step of the shrunk hand_tear with contact: finite positions; the rest mesh valid
+    (mesh_problems); in current space every triangle's area within 1 % of its rest area (paper
+    hardly stretches: its membrane strains here stay below 1e-3, so a collapsed or torn-open
+    triangle would show); no two primitives that may collide intersect (ipctk.has_intersections on
+    the step's collision mesh, the same filter contact uses) and none are closer than 1 % of the
+    contact distance d̂ (the barrier keeps them apart); and the sheet tore."""
+    import ipctk
+
+    from pipeline.sim.mesh import mesh_problems
+
+    steps = simulated(_small_hand_tear())
+    assert sum(len(s.report.breaks) for s in steps) >= 2
+    for s in steps:
+        x, mesh, contact = s.state.x, s.state.mesh, s.state.sheet_contact
+        assert np.isfinite(x).all(), s.index
+        assert mesh_problems(mesh) == [], s.index
+        a, b, c = (x[mesh.tris[:, i]] for i in range(3))
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        (u, v) = (mesh.rest[mesh.tris[:, i]] - mesh.rest[mesh.tris[:, 0]] for i in (1, 2))
+        rest_area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+        assert np.abs(area / rest_area - 1.0).max() < 0.01, s.index
+        X = np.asfortranarray(x)
+        assert not ipctk.has_intersections(contact.mesh, X), s.index
+        collisions = ipctk.NormalCollisions()
+        collisions.build(contact.mesh, X, contact.dhat)
+        if len(collisions):
+            assert collisions.compute_minimum_distance(contact.mesh, X) > (0.01 * contact.dhat) ** 2, s.index
+
+
+# Run a simulation in a fresh process with CHOLMOD's supernodal factor forced on (the path of sheets
+# above SIMPLICIAL_BELOW dofs, about 4k triangles, which calls BLAS).
+_SUPERNODAL = """import sys
+import pipeline.sim.shell.newton as newton
+import pipeline.sim.solver as solver
+solver.SIMPLICIAL_BELOW = newton.SIMPLICIAL_BELOW = 0
+from pipeline.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.slow
+def test_a_torn_sheet_with_contact_gives_the_same_bytes_on_any_thread_count(tmp_path):
+    """The shrunk hand_tear (energy tearing, relaxation, contact) simulated in fresh processes with
+    1 and 2 threads, set as a farm job sets them (farm.jobs.THREAD_ENV_VARS), CHOLMOD's supernodal
+    factor forced on: every step file is the same bytes. Before pipeline.sim.solver.one_blas_thread,
+    one frame of an 816-triangle drape gave other bytes with 1 and 2 threads on that path."""
+    import hashlib
+    import os
+    import subprocess
+    import sys
+
+    from farm.jobs import THREAD_ENV_VARS
+    from tests.conftest import write_scene
+
+    scene_path = write_scene(_small_hand_tear(), tmp_path / "hand_tear_small.toml")
+    digests = []
+    for threads in (1, 2):
+        out = tmp_path / f"threads{threads}"
+        env = dict(os.environ, **{k: str(threads) for k in THREAD_ENV_VARS})
+        subprocess.run([sys.executable, "-c", _SUPERNODAL, "simulate", str(scene_path), "--out", str(out)],
+                       env=env, cwd=ROOT, check=True, capture_output=True)
+        files = sorted((out / "sim").glob("step_*"))
+        assert len(files) >= 3 * 7, files  # PLY, cracks and record of steps 0..6
+        digests.append({f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files})
+    assert digests[0] == digests[1]
