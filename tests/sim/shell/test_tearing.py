@@ -96,7 +96,7 @@ def test_each_kept_break_released_what_it_needs():
     record adds the first's); every kept break released at least that, alone or, when it fell short,
     together with the kept break after it (the lookahead pair, whose second record holds the pair's
     totals). The first break, from the slit's tip, releases the trouser balance's 2 F ℓ (the grips'
-    springs lengthen by ℓ each at the force F) to within 12 % (measured 0.977 at this resolution)."""
+    springs lengthen by ℓ each at the force F) to within 12 % (measured 0.978 at this resolution)."""
     _, scene, steps = _trouser(30)
     mat = scene.material
     kept = []
