@@ -237,3 +237,21 @@ def test_a_torn_sheet_with_contact_gives_the_same_bytes_on_any_thread_count(tmp_
         assert len(files) >= 3 * 7, files  # PLY, cracks and record of steps 0..6
         digests.append({f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files})
     assert digests[0] == digests[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hand_tear", "trouser_test"])
+def test_the_shipped_tearing_scenes_never_pass_through_themselves(name):
+    """The shipped tearing scenes run without `[simulation] contact` (it would cost about 1.3x per
+    frame), so this checks that they need none: at every step no two primitives that contact would
+    test intersect (ipctk.has_intersections with contact's rest-space filter; the simulation is the
+    one the runaway check reads, tests.conftest.simulated)."""
+    import ipctk
+
+    from pipeline.sim.shell.mechanics import make_sheet_contact
+
+    scene = load_scene(ROOT / "scenes" / f"{name}.toml")
+    with_contact = scene.replace({"simulation": {"contact": True}})
+    for s in simulated(scene):
+        contact = make_sheet_contact(with_contact, s.state.mesh)
+        assert not ipctk.has_intersections(contact.mesh, np.asfortranarray(s.state.x)), s.index
