@@ -13,6 +13,11 @@ from pipeline.sim.stage import simulate
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _frame_seconds(sec: dict) -> float:
+    """A frame's seconds from its step's timings: Newton, the criterion and the breaks."""
+    return sec["newton"] + sec["tensor"] + sec["remesh"]
+
+
 def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
     scene = load_scene(ROOT / "scenes" / "drape.toml").replace(
         {"sheet": {"resolution": resolution}, "simulation": {"steps": frames + 1}}, name=f"bench_shell_r{resolution}")
@@ -25,7 +30,7 @@ def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
         rows.append({"iterations": sum(x["iterations"] for x in s.report.newton),
                      "factorizations": sec["factorizations"], "assembly": sec["newton_assembly"],
                      "solve": sec["newton_solve"], "line_search": sec["newton_line_search"],
-                     "total": sec["newton"] + sec["tensor"] + sec["remesh"],
+                     "total": _frame_seconds(sec),
                      "converged": all(x["converged"] for x in s.report.newton)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "factorizations", "assembly",
                                                                 "solve", "line_search", "total")}
@@ -51,7 +56,7 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
         rows.append({"iterations": sum(x["iterations"] for x in s.report.newton), "trials": len(tear),
                      "breaks": len(s.report.breaks), "relax_iterations": sum(t.get("iterations", 0) for t in tear),
                      "tearing": sec["remesh"], "newton": sec["newton"],
-                     "total": sec["newton"] + sec["tensor"] + sec["remesh"]})
+                     "total": _frame_seconds(sec)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
                                                                 "tearing", "newton", "total")}
     return {"resolution": resolution, "triangles": m, "contact": contact, "frames": len(rows),

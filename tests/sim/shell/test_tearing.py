@@ -55,12 +55,17 @@ def _trouser(resolution: int, refine_steps: bool = False):
     if scene.sheet.resolution != resolution:
         changes = {"sheet": {"resolution": resolution}}
         if refine_steps:
-            n = round(scene.simulation.steps * resolution / scene.sheet.resolution)
-            scale = n / scene.simulation.steps
-            grips = [dict(g, path=[[p[0] * scale, *p[1:]] for p in g["path"]]) for g in scene.document()["loads"]["grip"]]
-            changes.update(loads={"grip": grips}, simulation={"steps": n})
+            changes.update(_in_steps(scene, round(scene.simulation.steps * resolution / scene.sheet.resolution)))
         scene = scene.replace(changes)
     return scene.sheet.height / resolution, scene, simulated(scene)
+
+
+def _in_steps(scene, steps: int) -> dict:
+    """Scene changes that play the grips' paths (whose times are steps) in `steps` steps instead of
+    the scene's: every path time scaled by steps / scene steps."""
+    scale = steps / scene.simulation.steps
+    grips = [dict(g, path=[[p[0] * scale, *p[1:]] for p in g["path"]]) for g in scene.document()["loads"]["grip"]]
+    return {"loads": {"grip": grips}, "simulation": {"steps": steps}}
 
 
 def _tear_numbers(scene, steps) -> dict:
@@ -164,10 +169,10 @@ def _small_hand_tear():
     whole motion in 6 frames instead of 24, contact on, at most 4 breaks a frame: the crack runs from
     the slit in frames 4–6."""
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml")
-    grips = [dict(g, path=[g["path"][0], [6, *g["path"][-1][1:]]]) for g in scene.document()["loads"]["grip"]]
-    return scene.replace({"sheet": {"resolution": 12}, "loads": {"grip": grips},
-                          "simulation": {"steps": 6, "contact": True, "max_breaks_per_step": 4}},
-                         name="hand_tear_small")
+    changes = _in_steps(scene, 6)
+    changes["sheet"] = {"resolution": 12}
+    changes["simulation"].update(contact=True, max_breaks_per_step=4)
+    return scene.replace(changes, name="hand_tear_small")
 
 
 @pytest.mark.slow
