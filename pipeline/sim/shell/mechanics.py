@@ -99,6 +99,7 @@ class ShellState:
     cracks: tuple = ()
     factorizer: Factorizer | None = None
     sheet_contact: SheetContact | None = None  # with [simulation] contact: the pieces' barrier (ipctk)
+    a: np.ndarray | None = None  # (n, 3) m/s², the last implicit Euler substep's acceleration (`_newton_start`)
 
     @property
     def positions(self) -> np.ndarray:
@@ -330,6 +331,41 @@ def _criterion(scene: Scene, energy: ShellEnergy, q: np.ndarray, x: np.ndarray) 
     return _separation(energy, voigt_tensor(energy.membrane_stress(x)), scene.material.thickness)
 
 
+def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellState, inertia: Inertia,
+                  target: np.ndarray, terms: tuple, accel: np.ndarray | None) -> np.ndarray:
+    """Newton's start for an implicit Euler substep: q with the free positions at the predictor
+    x̂ = xₙ + h vₙ, or at x̂ + h² a (a the last substep's acceleration, `accel`: the second-order
+    extrapolation of the motion) where that has the lower incremental potential Φ. Drape at 2.2k
+    triangles, frames 5–8: 4 Newton iterations per substep from x̂ + h² a against 6–10 from x̂,
+    because x̂ leaves out gravity's h² g (1 mm a substep) and the sheet's own acceleration, which
+    Newton otherwise recovers in steps of about 0.1 mm (the membrane's nonlinearity); after a kink
+    in the motion (a grip's path, an impact) the comparison of Φ keeps x̂. The start only moves
+    where Newton begins, not the minimum it finds (the same within `newton_tolerance`). Either
+    start is taken back to the sheet's position xₙ at ground contact and cut short along the way
+    where pieces would touch (contact's largest step), so Newton starts outside contact."""
+    n, free, x = energy.n_vertices, fr.free[:3 * energy.n_vertices], inertia.x_start
+    starts = [inertia.x_hat]
+    if accel is not None and accel[~fr.pin].any():
+        starts.insert(0, inertia.x_hat + inertia.h**2 * accel)
+    best, best_value = None, np.inf
+    for start in starts:
+        if fr.ground is not None:  # a point at or below the ground starts where it was
+            start = np.where((fr.ground.distance(start) <= 0.5 * fr.ground.dhat)[:, None], x, start)
+        if state.sheet_contact is not None:  # no further along the way than contact allows
+            alpha = state.sheet_contact.max_step(x, np.where(free.reshape(n, 3), start - x, 0.0))
+            start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
+        trial = q.copy()
+        trial[:3 * n] = np.where(free, start.ravel(), q[:3 * n])
+        if len(starts) == 1:
+            return trial
+        xt = trial[:3 * n].reshape(n, 3)
+        xt[fr.pin] = target[fr.pin]
+        value = objective(energy, trial, fr.f_total, inertia, 0, terms)[0]
+        if value < best_value:
+            best, best_value = trial, value
+    return q if best is None else best
+
+
 def _rebuilt(scene: Scene, state: ShellState, mesh: Mesh, arrays: dict, phi: np.ndarray) -> tuple:
     """The energy, carried edge dofs and contact of the sheet `mesh` a break made from `state`'s."""
     energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
@@ -355,6 +391,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
     terms, inertia = (), None
+    accel = state.a if state.a is not None and state.a.shape == x.shape else None
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, tuple(b + s * (a - b) for b, a in zip(before, after)))
@@ -365,13 +402,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
             inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
                               beta=sim.damping_stiffness, K_start=K_start)
-            start = inertia.x_hat
-            if ground is not None:  # a predictor point at or below the ground starts where it was
-                start = np.where((ground.distance(start) <= 0.5 * ground.dhat)[:, None], x, start)
-            if state.sheet_contact is not None:  # no further along the predictor than contact allows
-                alpha = state.sheet_contact.max_step(x, np.where(free[:3 * n].reshape(n, 3), start - x, 0.0))
-                start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
-            q[:3 * n] = np.where(free[:3 * n], start.ravel(), q[:3 * n])  # start from the predictor
+            q = _newton_start(energy, q, fr, state, inertia, target, terms, accel)
         xq = q[:3 * n].reshape(n, 3)
         xq[fr.pin] = target[fr.pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
@@ -379,7 +410,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
-            v = (x_new - x) / h
+            v_new = (x_new - x) / h
+            accel, v = (v_new - v) / h, v_new
         x = x_new.copy()
         newton.append({"iterations": result.iterations, "residual": result.residual, "converged": result.converged})
         factorizations += result.factorizations
@@ -414,7 +446,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer)
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, a=accel)
     t2 = time.perf_counter()
     tear = ()
     if mat.fracture_energy is None:
@@ -423,7 +455,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
         candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
         t2 = time.perf_counter()
-        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max}
+        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max,
+                  **({} if accel is None else {"a": accel})}
         breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
         cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
         new_mesh, arrays = breaking.finish()
@@ -433,7 +466,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         else:
             new_energy, sheet_contact = energy, state.sheet_contact
         new_state = replace(frame_state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]),
-                            phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
+                            a=arrays.get("a"), phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
                             fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
                             factorizer=factorizer, sheet_contact=sheet_contact)
         zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
@@ -528,7 +561,7 @@ class _Trial:
 
 def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
     """The sheet cut by `brk` (unrelaxed), or None when the remesher cannot cut there."""
-    values = {"x": state.x, "v": state.v, "fixed": state.fixed}
+    values = {"x": state.x, "v": state.v, "fixed": state.fixed, **({} if state.a is None else {"a": state.a})}
     if inertia is not None:
         values.update(x_hat=inertia.x_hat, x_start=inertia.x_start)
     breaking = Breaking(state.mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
@@ -537,9 +570,9 @@ def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose:
         return None
     mesh, arrays = breaking.finish()
     energy, phi, sheet_contact = _rebuilt(scene, state, mesh, arrays, state.phi)
-    trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], phi=phi, energy=energy, fixed=arrays["fixed"],
-                    fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks, factorizer=Factorizer(),
-                    sheet_contact=sheet_contact)
+    trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], a=arrays.get("a"), phi=phi, energy=energy,
+                    fixed=arrays["fixed"], fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
+                    factorizer=Factorizer(), sheet_contact=sheet_contact)
     fr = _frame(scene, trial, k)
     t_inertia = None
     if inertia is not None:

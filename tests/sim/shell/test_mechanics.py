@@ -226,6 +226,27 @@ def test_with_damping_the_mechanical_energy_never_increases(damping_mass, dampin
     assert np.diff(total).max() <= 1e-9 * scale, np.diff(total)
 
 
+def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations(monkeypatch):
+    """Newton starts an implicit Euler substep from x̂ + h² a (the last substep's acceleration a,
+    `mechanics._newton_start`). Started from the predictor x̂ alone (a dropped before every step),
+    the same falling, swinging sheet must pass through the same positions, within 10 newton_tolerance
+    (both solves stop within it of the same minimum), and take more Newton iterations."""
+    from dataclasses import replace
+
+    from pipeline.sim.shell import mechanics as shell
+
+    scene = shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
+                        damping_mass=0.5)
+    extrapolated = all_steps(scene)
+    step = shell.step
+    monkeypatch.setattr(shell, "step", lambda state, sc, k: step(replace(state, a=None), sc, k))
+    predicted = all_steps(scene)
+    gap = max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(extrapolated, predicted))
+    assert gap < 10 * scene.simulation.newton_tolerance, gap
+    iterations = [sum(x["iterations"] for s in run[1:] for x in s.report.newton) for run in (extrapolated, predicted)]
+    assert iterations[0] < iterations[1], iterations
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
