@@ -120,6 +120,11 @@ def growth_exponent(rows: list[dict]) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
+def frame_growth_exponent(rows: list[dict]) -> float:
+    """Least-squares slope of log(frame time) against log(triangles) (the shell's rows)."""
+    return float(np.polyfit(np.log([r["triangles"] for r in rows]), np.log([r["total"] for r in rows]), 1)[0])
+
+
 def _spread(values: list[float]) -> dict:
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": len(values)}
 
@@ -214,6 +219,8 @@ def markdown(results: dict) -> str:
         from .shell import markdown_rows
 
         lines += markdown_rows(results["shell"])
+        if "shell_growth_exponent" in results:
+            lines += ["", f"Growth exponent of frame time against triangles: {results['shell_growth_exponent']:.2f}"]
     if results.get("tearing"):
         from .shell import markdown_tear_rows
 
@@ -276,10 +283,15 @@ def main(argv: list[str] | None = None) -> int:
         results["simulation"]["growth_exponent"] = growth_exponent(rows)
     from .shell import bench_shell_frames
 
-    results["shell"] = [bench_shell_frames(res, frames=2 if quick else 3) for res in ((27,) if quick else (27, 84))]
-    for r in results["shell"]:
+    # drape at ≈ 1k, 10k and 100k triangles (the 100k sheet one measured frame: minutes each)
+    results["shell"] = []
+    for res in (27,) if quick else (27, 84, 266):
+        r = bench_shell_frames(res, frames=2 if quick else (1 if res > 200 else 3))
+        results["shell"].append(r)
         print(f"shell: {r['triangles']} triangles: {r['total']:.3f} s/frame, {r['iterations']:.0f} Newton iterations",
               flush=True)
+    if len(results["shell"]) > 1:
+        results["shell_growth_exponent"] = frame_growth_exponent(results["shell"])
     from .shell import bench_tear_frames
 
     # hand_tear at its own resolution (quick), and at ≈ 10k and 50k triangles, with and without contact

@@ -42,8 +42,9 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     """Per frame of scenes/hand_tear.toml at `resolution` (its first `frames` frames, the first left
     out), with or without `[simulation] contact`: Newton iterations of the frame, trial and kept
     breaks, the trials' relaxation iterations and seconds (the whole `fracture_energy` loop:
-    cutting, relaxing, the criterion), the frame's seconds; medians over the frames, and the total of
-    breaks."""
+    cutting, relaxing, the criterion), the seconds in contact (ipctk: the contact mesh, barriers and
+    collision detection, inside Newton and the tear loop), the frame's seconds; medians over the
+    frames, and the total of breaks."""
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
         {"sheet": {"resolution": resolution}, "simulation": {"steps": frames, "contact": contact}},
         name=f"bench_tear_r{resolution}")
@@ -55,10 +56,10 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
         sec, tear = s.seconds, s.report.tear
         rows.append({"iterations": sum(x["iterations"] for x in s.report.newton), "trials": len(tear),
                      "breaks": len(s.report.breaks), "relax_iterations": sum(t.get("iterations", 0) for t in tear),
-                     "tearing": sec["remesh"], "newton": sec["newton"],
+                     "tearing": sec["remesh"], "newton": sec["newton"], "contact_s": sec["contact"],
                      "total": _frame_seconds(sec)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
-                                                                "tearing", "newton", "total")}
+                                                                "tearing", "newton", "contact_s", "total")}
     return {"resolution": resolution, "triangles": m, "contact": contact, "frames": len(rows),
             "breaks": sum(r["breaks"] for r in rows), **med}
 
@@ -66,12 +67,12 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
 def markdown_tear_rows(rows: list[dict]) -> list[str]:
     lines = ["", "## Tearing, per frame (scenes/hand_tear.toml; median frame)", "",
              "| triangles | contact | Newton iterations | trial breaks | relaxation iterations | tearing s | "
-             "Newton s | frame s | breaks in all |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "Newton s | contact s | frame s | breaks in all |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['triangles']} | {'yes' if r['contact'] else 'no'} | {r['iterations']:.0f} | "
                      f"{r['trials']:.0f} | {r['relax_iterations']:.0f} | {r['tearing']:.2f} | {r['newton']:.2f} | "
-                     f"{r['total']:.2f} | {r['breaks']} |")
+                     f"{r['contact_s']:.2f} | {r['total']:.2f} | {r['breaks']} |")
     return lines
 
 

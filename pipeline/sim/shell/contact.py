@@ -17,7 +17,9 @@ Not here: contact between pieces or a sheet's own folds (self-contact), and fric
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from functools import wraps
 
 import numpy as np
 
@@ -129,6 +131,28 @@ def _unit_pair_force(dhat: float) -> float:
     return float(abs(g[11]))
 
 
+class Stopwatch:
+    """Seconds this process has spent in the sheet's contact (ipctk: building the contact mesh and
+    its filter, barrier terms, continuous collision detection), for the step timings and `make
+    bench`: a step reads it before and after (`seconds`). Only timings: nothing it holds reaches a file."""
+
+    def __init__(self):
+        self.seconds = 0.0
+
+    def timed(self, method):
+        @wraps(method)
+        def run(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t0
+        return run
+
+
+CONTACT_TIME = Stopwatch()
+
+
 @dataclass
 class SheetContact:
     """Barrier contact between the sheet's triangles (ipctk: IPC's barrier, continuous collision
@@ -144,6 +168,7 @@ class SheetContact:
     dhat: float
 
     @classmethod
+    @CONTACT_TIME.timed
     def build(cls, rest: np.ndarray, tris: np.ndarray, thickness: float, mass: np.ndarray,
               gravity: np.ndarray) -> "SheetContact":
         import ipctk
@@ -176,6 +201,7 @@ class SheetContact:
         collisions.build(self.mesh, np.asfortranarray(x), self.dhat)
         return collisions
 
+    @CONTACT_TIME.timed
     def terms(self, x: np.ndarray, order: int):
         """(energy J, (3n,) gradient or None, (3n, 3n) sparse Hessian (PSD, clamped per collision) or
         None) at positions x (n, 3); energy +inf when two primitives touch."""
@@ -190,6 +216,7 @@ class SheetContact:
         hess = self.potential.hessian(collisions, self.mesh, X, ipctk.PSDProjectionMethod.CLAMP) if order >= 2 else None
         return value, grad, hess
 
+    @CONTACT_TIME.timed
     def max_step(self, x: np.ndarray, dx: np.ndarray) -> float:
         """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD)."""
         import ipctk

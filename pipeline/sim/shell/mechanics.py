@@ -45,7 +45,7 @@ from pipeline.sim.material import fibre_direction, orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
-from pipeline.sim.shell.contact import SheetContact, ground_for
+from pipeline.sim.shell.contact import CONTACT_TIME, SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
@@ -338,8 +338,8 @@ def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellSt
     extrapolation of the motion) where that has the lower incremental potential Φ. Drape at 2.2k
     triangles, frames 5–8: 4 Newton iterations per substep from x̂ + h² a against 6–10 from x̂,
     because x̂ leaves out gravity's h² g (1 mm a substep) and the sheet's own acceleration, which
-    Newton otherwise recovers in steps of about 0.1 mm (the membrane's nonlinearity); after a kink
-    in the motion (a grip's path, an impact) the comparison of Φ keeps x̂. The start only moves
+    Newton otherwise recovers in steps of about 0.1 mm (the membrane's nonlinearity). Where x̂ has
+    the lower Φ (the motion can kink: a grip's path, an impact), Newton starts there. The start only moves
     where Newton begins, not the minimum it finds (the same within `newton_tolerance`). Either
     start is taken back to the sheet's position xₙ at ground contact and cut short along the way
     where pieces would touch (contact's largest step), so Newton starts outside contact."""
@@ -376,7 +376,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
     the step number) when Newton meets a system it cannot solve."""
     sim, mat = scene.simulation, scene.material
-    t0 = time.perf_counter()
+    t0, contact0 = time.perf_counter(), CONTACT_TIME.seconds
     mesh, energy = state.mesh, state.energy
     n = mesh.n_nodes
     fr = _frame(scene, state, k)
@@ -475,7 +475,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi))
     t3 = time.perf_counter()
     seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
-               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2}
+               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2,
+               "contact": CONTACT_TIME.seconds - contact0}
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max,
                         broken=done[0] if done else None, crack_id=ids[0] if ids else None, breaks=tuple(done),
                         crack_ids=tuple(ids), held_pieces=n_held, seconds=seconds, loads=loads, energy=energies,
