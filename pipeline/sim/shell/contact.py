@@ -183,11 +183,13 @@ class SheetContact:
         edge = float(np.linalg.norm(rest[E[:, 1]] - rest[E[:, 0]], axis=1).max())
         near = cKDTree(rest).query_pairs(EXCLUSION * edge, output_type="ndarray")
         n = len(rest)
-        excluded = set((near[:, 0] * n + near[:, 1]).tolist())
+        # both orders of every pair, so the filter (called by ipctk for every candidate pair: 2.8M
+        # calls in 4 frames of hand_tear at 5k triangles) is one set lookup
+        excluded = set((near[:, 0] * n + near[:, 1]).tolist()) | set((near[:, 1] * n + near[:, 0]).tolist())
         excluded.update(range(0, n * n, n + 1))  # a vertex with itself
 
         def can_collide(i: int, j: int) -> bool:
-            return (min(i, j) * n + max(i, j)) not in excluded
+            return i * n + j not in excluded
 
         mesh.can_collide = ipctk.CollisionFilter(can_collide)
         g = max(float(np.linalg.norm(gravity)), 1.0)
