@@ -74,6 +74,13 @@ FINALISTS = 2
 # 0.86 of the trouser test's 2 F ℓ on its two kinds of node). Below it the lookahead would cost a
 # relaxation every frame of a loading phase for nothing.
 LOOKAHEAD_FLOOR = 0.8
+# The finalists are relaxed only where the best screened trial released at least this fraction of
+# LOOKAHEAD_FLOOR × what it needs (`_best_trial`): below it no finalist can break nor start a
+# lookahead. The screened release (SCREEN_ITERATIONS) is a fraction f ≤ 1 of the relaxed one (Newton
+# only lowers the potential), and f was 0.24–0.97 over the 246 finalists of hand_tear's first 20
+# frames and trouser_test's 40 (the least 0.24 and 0.29): taking f ≥ 0.1 leaves a factor 2.4. It spares the
+# loading frames (hand_tear's first five: best relaxed ratios 0.002–0.12) two relaxations each.
+SCREEN_FLOOR = 0.1
 # The turns off straight on that a crack tip's trial breaks also try (`_tear_candidates`).
 KINK_DEGREES = 30.0
 
@@ -610,7 +617,8 @@ def _relaxed_state(scene: Scene, trial: _Trial) -> ShellState:
 def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, potential: float,
                 zeta: np.ndarray, tear: list, crack_id: int | None = None, needed_before: float = 0.0):
     """Screen every candidate break of `state` (SCREEN_ITERATIONS), relax the FINALISTS best up to
-    RELAX_ITERATIONS and return the best of them as (break, record, trial), or None. Releases are
+    RELAX_ITERATIONS (unless the best released less than SCREEN_FLOOR of the lookahead's floor) and
+    return the best of them as (break, record, trial), or None. Releases are
     measured from `potential`, the potential before the first break of a lookahead; needed_before
     (J) is what its earlier breaks need. Every trial's record is appended to `tear`."""
     sim, mat = scene.simulation, scene.material
@@ -628,6 +636,8 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
         trials.append((brk, record, trial))
     trials.sort(key=lambda t: -t[1]["released"] / t[1]["needed"])  # stable: candidate order on ties
     more = min(RELAX_ITERATIONS, sim.newton_iterations) - screen
+    if trials and trials[0][1]["released"] < SCREEN_FLOOR * LOOKAHEAD_FLOOR * trials[0][1]["needed"]:
+        more = 0  # none can break: the screened release is too far below (SCREEN_FLOOR)
     for _, record, trial in trials[:FINALISTS]:
         if more > 0 and trial.iterations == screen:  # not converged yet
             record["released"] = potential - _relax(scene, trial, more)

@@ -176,6 +176,27 @@ def _small_hand_tear():
 
 
 @pytest.mark.slow
+def test_sparing_the_finalists_relaxation_changes_no_break(monkeypatch):
+    """SCREEN_FLOOR spares the finalists' relaxation where the best screened trial is too far from
+    breaking. The shrunk hand_tear with every finalist relaxed (SCREEN_FLOOR = 0) must give the
+    same breaks and the same positions, to the byte, at every step (a spared frame keeps its sheet
+    uncut either way), and the default must have spared some (fewer relaxation iterations)."""
+    from pipeline.sim.shell import mechanics as shell
+
+    spared = simulated(_small_hand_tear())
+    monkeypatch.setattr(shell, "SCREEN_FLOOR", 0.0)
+    relaxed = list(simulate(_small_hand_tear()))
+    assert len(spared) == len(relaxed)
+    for a, b in zip(spared, relaxed):
+        assert [(x.node, x.direction.tolist()) for x in a.report.breaks] == \
+               [(x.node, x.direction.tolist()) for x in b.report.breaks], a.index
+        assert np.array_equal(a.state.x, b.state.x), a.index
+    assert sum(len(s.report.breaks) for s in spared) >= 2
+    iterations = [sum(t["iterations"] for s in run for t in s.report.tear) for run in (spared, relaxed)]
+    assert iterations[0] < iterations[1], iterations
+
+
+@pytest.mark.slow
 def test_a_torn_sheet_with_contact_stays_valid_and_never_passes_through_itself():
     """Every step of the shrunk hand_tear with contact: finite positions; the rest mesh valid
     (mesh_problems); in current space every triangle's area within 1 % of its rest area (paper
