@@ -107,6 +107,7 @@ class ShellState:
     factorizer: Factorizer | None = None
     sheet_contact: SheetContact | None = None  # with [simulation] contact: the pieces' barrier (ipctk)
     a: np.ndarray | None = None  # (n, 3) m/s², the last implicit Euler substep's acceleration (`_newton_start`)
+    a_smooth: bool = False  # whether the substep before the last predicted the last one's motion (`_newton_start`)
 
     @property
     def positions(self) -> np.ndarray:
@@ -342,7 +343,9 @@ def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellSt
                   target: np.ndarray, terms: tuple, accel: np.ndarray | None) -> np.ndarray:
     """Newton's start for an implicit Euler substep: q with the free positions at the predictor
     x̂ = xₙ + h vₙ, or at x̂ + h² a (a the last substep's acceleration, `accel`: the second-order
-    extrapolation of the motion) where that has the lower incremental potential Φ. Drape at 2.2k
+    extrapolation of the motion; `step` passes it only while the motion is smooth: where the
+    substep before would have gained from it, ‖a_new − a‖ < ‖a_new‖, and not after a break)
+    where that has the lower incremental potential Φ. Drape at 2.2k
     triangles, frames 5–8: 4 Newton iterations per substep from x̂ + h² a against 6–10 from x̂,
     because x̂ leaves out gravity's h² g (1 mm a substep) and the sheet's own acceleration, which
     Newton otherwise recovers in steps of about 0.1 mm (the membrane's nonlinearity). Where x̂ has
@@ -399,6 +402,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     factorizations = 0
     terms, inertia = (), None
     accel = state.a if state.a is not None and state.a.shape == x.shape else None
+    smooth = state.a_smooth and accel is not None
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, tuple(b + s * (a - b) for b, a in zip(before, after)))
@@ -409,7 +413,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
             inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
                               beta=sim.damping_stiffness, K_start=K_start)
-            q = _newton_start(energy, q, fr, state, inertia, target, terms, accel)
+            q = _newton_start(energy, q, fr, state, inertia, target, terms, accel if smooth else None)
         xq = q[:3 * n].reshape(n, 3)
         xq[fr.pin] = target[fr.pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
@@ -418,7 +422,11 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
             v_new = (x_new - x) / h
-            accel, v = (v_new - v) / h, v_new
+            a_new = (v_new - v) / h
+            # the substep's motion is xₙ + h vₙ + h² a_new: x̂ + h² a (a the substep before's) was
+            # the better start iff ‖a_new − a‖ < ‖a_new‖ (`_newton_start`)
+            smooth = accel is not None and float(np.linalg.norm(a_new - accel)) < float(np.linalg.norm(a_new))
+            accel, v = a_new, v_new
         x = x_new.copy()
         newton.append({"iterations": result.iterations, "residual": result.residual, "converged": result.converged})
         factorizations += result.factorizations
@@ -453,7 +461,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, a=accel)
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, a=accel, a_smooth=smooth)
     t2 = time.perf_counter()
     tear = ()
     if mat.fracture_energy is None:
@@ -480,6 +488,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     else:
         new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
         new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi))
+    if done:  # a break changes the motion: the next substep starts from x̂
+        new_state = replace(new_state, a_smooth=False)
     t3 = time.perf_counter()
     seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
                "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2,
