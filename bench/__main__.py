@@ -113,16 +113,19 @@ def time_remesh(resolution: int, breaks: int = 10) -> dict:
     return {"nodes": nodes0, **_spread(times)}
 
 
+def _log_slope(sizes: list, seconds: list) -> float:
+    """Least-squares slope of log(seconds) against log(sizes)."""
+    return float(np.polyfit(np.log(sizes), np.log(seconds), 1)[0])
+
+
 def growth_exponent(rows: list[dict]) -> float:
     """Least-squares slope of log(step time) against log(nodes)."""
-    x = np.log([r["nodes"] for r in rows])
-    y = np.log([r["seconds"]["total"] for r in rows])
-    return float(np.polyfit(x, y, 1)[0])
+    return _log_slope([r["nodes"] for r in rows], [r["seconds"]["total"] for r in rows])
 
 
 def frame_growth_exponent(rows: list[dict]) -> float:
     """Least-squares slope of log(frame time) against log(triangles) (the shell's rows)."""
-    return float(np.polyfit(np.log([r["triangles"] for r in rows]), np.log([r["total"] for r in rows]), 1)[0])
+    return _log_slope([r["triangles"] for r in rows], [r["total"] for r in rows])
 
 
 def _spread(values: list[float]) -> dict:
