@@ -228,9 +228,10 @@ def test_with_damping_the_mechanical_energy_never_increases(damping_mass, dampin
 
 def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations(monkeypatch):
     """Newton starts an implicit Euler substep from x̂ + h² a (the last substep's acceleration a,
-    `mechanics._newton_start`). Started from the predictor x̂ alone (a dropped before every step),
-    the same falling, swinging sheet must pass through the same positions, within 10 newton_tolerance
-    (both solves stop within it of the same minimum), and take more Newton iterations."""
+    while the motion is smooth: `mechanics._newton_start`). Started from the predictor x̂ alone (a
+    dropped before every step), the same falling, swinging sheet must pass through the same
+    positions, within 10 newton_tolerance (both solves stop within it of the same minimum), and take
+    more Newton iterations."""
     from dataclasses import replace
 
     from pipeline.sim.shell import mechanics as shell
