@@ -32,6 +32,8 @@ the positions (their Hessians are constant cross-product matrices).
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from pipeline.sim.shell.topology import ShellTopology
@@ -83,7 +85,12 @@ def signed_angle(v: np.ndarray, w: np.ndarray, a: np.ndarray, order: int):
     r4 = r2 * r2
     p, c = (S * S - C * C) / r4, 2.0 * S * C / r4
     SC = _outer(dS, dC)
-    H = p[:, None, None] * (SC + np.transpose(SC, (0, 2, 1))) - c[:, None, None] * (_outer(dS, dS) - _outer(dC, dC))
+    H = SC + np.transpose(SC, (0, 2, 1))
+    H *= p[:, None, None]
+    SS = _outer(dS, dS)
+    SS -= _outer(dC, dC)
+    SS *= c[:, None, None]
+    H -= SS  # the products and sums of the expression above, in its order, without temporaries
     cs, sc = C / r2, S / r2
     A = cross_matrix(a * cs[:, None])
     W = cross_matrix(w * cs[:, None])
@@ -102,33 +109,45 @@ def signed_angle(v: np.ndarray, w: np.ndarray, a: np.ndarray, order: int):
     return theta, g, H
 
 
+# [e_c]× for the unit vectors e_c: [g]× = Σ_c g_c _LEVI[c].
+_LEVI = cross_matrix(np.eye(3))
+
+
+@functools.lru_cache(maxsize=None)
+def _cross_maps(pc: tuple, qc: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The constant linear maps of `_cross_jacobian` and `_cross_second`: (6, 9 nb) T_J with
+    J = [q, p] T_J, and (3, 9 nb²) T_H with Σ_c g_c ∇²u_c = g T_H (flattened)."""
+    nb = len(pc)
+    a, b = np.asarray(pc, dtype=np.float64), np.asarray(qc, dtype=np.float64)
+    # J[:, r, 3j + s] = pc[j] (−[q]×)[r, s] + qc[j] ([p]×)[r, s]
+    TJ = np.concatenate([-np.einsum("j,crs->crjs", a, _LEVI), np.einsum("j,crs->crjs", b, _LEVI)])
+    # block (j, l) = (pc[l] qc[j] − pc[j] qc[l]) [g]×
+    C = np.outer(b, a) - np.outer(a, b)
+    TH = np.einsum("jl,crs->cjrls", C, _LEVI)
+    return TJ.reshape(6, 9 * nb), TH.reshape(3, 9 * nb * nb)
+
+
 def _cross_jacobian(p: np.ndarray, q: np.ndarray, pc: tuple, qc: tuple) -> np.ndarray:
     """(k, 3, 3·nb) Jacobian of u = p × q over nb position blocks x_j, where p = Σ pc[j] x_j and
-    q = Σ qc[j] x_j (constant coefficients): du = −[q]× dp + [p]× dq."""
-    nb = len(pc)
-    J = np.zeros((len(p), 3, 3 * nb))
-    mq, mp = -cross_matrix(q), cross_matrix(p)
-    for j in range(nb):
-        if pc[j]:
-            J[:, :, 3 * j:3 * j + 3] += pc[j] * mq
-        if qc[j]:
-            J[:, :, 3 * j:3 * j + 3] += qc[j] * mp
-    return J
+    q = Σ qc[j] x_j (coefficients in {0, ±1}): du = −[q]× dp + [p]× dq, block j
+    pc[j] (−[q]×) + qc[j] [p]×, as one product with a constant map (`_cross_maps`). Each entry sums at
+    most one exact ±p_c and one exact ±q_c' with zeros, so it is the sum a loop over the blocks
+    forms, bit for bit; + 0.0 turns a −0 into +0."""
+    J = np.concatenate([q, p], axis=1) @ _cross_maps(tuple(pc), tuple(qc))[0]
+    J += 0.0
+    return J.reshape(len(p), 3, 3 * len(pc))
 
 
 def _cross_second(g: np.ndarray, pc: tuple, qc: tuple) -> np.ndarray:
     """(k, 3nb, 3nb) Σ_c g_c ∇²u_c for u = p × q as in `_cross_jacobian` (constant in x):
-    g·(p × q) has ∂²/∂p∂q = −[g]×, ∂²/∂q∂p = [g]×."""
+    g·(p × q) has ∂²/∂p∂q = −[g]×, ∂²/∂q∂p = [g]×, so block (j, l) is (pc[l] qc[j] − pc[j] qc[l]) [g]×,
+    as one product with a constant map (`_cross_maps`). Each entry is one g_c times an integer of at
+    most 2 in size (exact), so it equals the sum of ±[g]× blocks a loop over the block pairs forms,
+    bit for bit; + 0.0 turns a −0 into +0."""
+    H = g @ _cross_maps(tuple(pc), tuple(qc))[1]
+    H += 0.0
     nb = len(pc)
-    G = cross_matrix(g)
-    H = np.zeros((len(g), 3 * nb, 3 * nb))
-    for j in range(nb):
-        for l in range(nb):
-            c = pc[j] * qc[l]
-            if c:
-                H[:, 3 * j:3 * j + 3, 3 * l:3 * l + 3] -= c * G
-                H[:, 3 * l:3 * l + 3, 3 * j:3 * j + 3] += c * G
-    return H
+    return H.reshape(len(g), 3 * nb, 3 * nb)
 
 
 # Dihedral stencil (x0, x1, x2, x3) = (a, b, across on side 0, across on side 1):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pipeline.sim.shell import bending
 from pipeline.sim.shell.energy import ShellEnergy
 from tests.sim.shell.cases import E, NU, mesh_of
 from pipeline.sim.fem import plane_stress_matrix
@@ -148,3 +149,45 @@ def test_unknown_projection_or_term_is_an_error():
         energy.evaluate(q, 2, project="newton")
     with pytest.raises(ValueError, match="unknown term"):
         energy.evaluate(q, 0, terms=("shear",))
+
+
+def _literal_cross_jacobian(p, q, pc, qc):
+    """`bending._cross_jacobian` as a loop over the position blocks (its form before the constant map)."""
+    J = np.zeros((len(p), 3, 3 * len(pc)))
+    mq, mp = -bending.cross_matrix(q), bending.cross_matrix(p)
+    for j in range(len(pc)):
+        if pc[j]:
+            J[:, :, 3 * j:3 * j + 3] += pc[j] * mq
+        if qc[j]:
+            J[:, :, 3 * j:3 * j + 3] += qc[j] * mp
+    return J
+
+
+def _literal_cross_second(g, pc, qc):
+    """`bending._cross_second` as a loop over the block pairs: ∂²/∂p∂q (g·p × q) = −[g]×, ∂²/∂q∂p = [g]×."""
+    nb = len(pc)
+    G = bending.cross_matrix(g)
+    H = np.zeros((len(g), 3 * nb, 3 * nb))
+    for j in range(nb):
+        for l in range(nb):
+            c = pc[j] * qc[l]
+            if c:
+                H[:, 3 * j:3 * j + 3, 3 * l:3 * l + 3] -= c * G
+                H[:, 3 * l:3 * l + 3, 3 * j:3 * j + 3] += c * G
+    return H
+
+
+@pytest.mark.parametrize("pc, qc", [(bending._V_P, bending._V_Q), (bending._W_P, bending._W_Q),
+                                    (bending._C_P, bending._C_Q), ((-1, 1, 0), (-1, 0, 1))])
+def test_cross_product_derivatives_equal_the_literal_block_loops_bit_for_bit(pc, qc):
+    """The constant linear maps that form the cross products' Jacobian and second derivatives in one
+    matrix product give the loops' values exactly (entries with exact zeros, −0 and large and small
+    magnitudes included): the shell's results do not depend on which form runs."""
+    rng = np.random.default_rng(7)
+    k = 500
+    p, q, g = (rng.standard_normal((k, 3)) * 10.0 ** rng.uniform(-8, 8, (k, 1)) for _ in range(3))
+    g[:20] = 0.0
+    g[20:40, 1] = -0.0
+    p[40:60] = -0.0
+    assert bending._cross_jacobian(p, q, pc, qc).tobytes() == _literal_cross_jacobian(p, q, pc, qc).tobytes()
+    assert bending._cross_second(g, pc, qc).tobytes() == _literal_cross_second(g, pc, qc).tobytes()
