@@ -152,8 +152,9 @@ SIMULATION_KEYS = (
     Key("newton_tolerance", "float", 1.0e-6, "m", "shell only: Newton stops when its largest position update "
         "(and edge rotation times the element size) falls below this (1 µm: 1 % of the paper's thickness)", lambda v: 0.0 < v <= 1.0,
         "0 < newton_tolerance ≤ 1", shell_only=True),
-    Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations per substep (the log and the step "
-        "record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",
+    Key("newton_iterations", "int", 50, "", "shell only: most Newton iterations (each a factorization) per substep; the "
+        "endgame's chord steps, which reuse the last factorization, come on top, as many again at most (the log and the "
+        "step record say when a substep stops unconverged)", lambda v: 1 <= v <= 10000, "1 ≤ newton_iterations ≤ 10000",
         shell_only=True),
     Key("ground", "float", None, "m", "shell only: height of a ground plane z = ground that the sheet cannot pass "
         "through (a barrier within one sheet thickness of it; README \"Shell mechanics\")",

@@ -575,6 +575,7 @@ class _Trial:
     cut_ids: list
     length: float
     iterations: int = 0
+    converged: bool = False  # Newton's last relaxation of it converged
 
 
 def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
@@ -611,7 +612,7 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     energy, fr = trial.state.energy, trial.frame
     result = minimize(energy, trial.q, fr.free, fr.f_total, trial.inertia, sim.newton_tolerance, iterations,
                       float(np.sqrt(2.0 * energy.area.mean())), trial.state.factorizer, trial.terms)
-    trial.q, trial.iterations = result.q, trial.iterations + result.iterations
+    trial.q, trial.iterations, trial.converged = result.q, trial.iterations + result.iterations, result.converged
     return objective(energy, result.q, fr.f_total, trial.inertia, 0, trial.terms)[0]
 
 
@@ -649,7 +650,7 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     if trials and trials[0][1]["released"] < SCREEN_FLOOR * LOOKAHEAD_FLOOR * trials[0][1]["needed"]:
         more = 0  # none can break: the screened release is too far below (SCREEN_FLOOR)
     for _, record, trial in trials[:FINALISTS]:
-        if more > 0 and trial.iterations == screen:  # not converged yet
+        if more > 0 and not trial.converged:
             record["released"] = potential - _relax(scene, trial, more)
         record["iterations"] = trial.iterations
     if not trials:

@@ -30,6 +30,18 @@ assembly is no dearer than the projected one (which runs an eigensolver per memb
 membrane rotating about the line of two anchors) solvable; it grows 100-fold when a factorization
 meets a non-positive pivot. Newton stops when the largest position update is below `tolerance` (m)
 and the largest edge-dof update times the mean element size is too.
+
+The endgame reuses the last factorization: once a full step is below CHORD_BELOW × tolerance the
+next iterations are chord steps (the L-BFGS step on the kept factor, `_chord_step`: a gradient and
+a back-substitution instead of a Hessian and a factorization) while each shrinks to CHORD_RATIO of
+the step before; a chord step stops Newton only when the error its contraction leaves is below
+CHORD_ERROR × tolerance too. The iteration limit counts the factorizing iterations; the chord
+steps come on top, as many again at most. Measured on the drape at 10k triangles (3 frames, 12 substeps):
+123 → 99 factorizations and 111 → 137 iterations, the frames 88.5 → 75.8 s, the same positions to
+3.5e-7 m. Reusing the factor from the first iteration on instead (L-BFGS, refreshed only when a
+step did not shrink to 1.5x the one before) gained 7 % at 10k (75.3 → 70.1 s for the 3 frames,
+on another day) and lost at 1.3k (15.9 → 16.2 s for 6 frames): far from the solution the kept
+factor is a poor model and the iterations multiply (355 against 111 at 10k).
 """
 from __future__ import annotations
 
@@ -50,6 +62,20 @@ PROXIMAL = 1e-12
 # eigen-clamped: 2.5x cheaper to evaluate than clamping the whole 21-dof element at 10k triangles
 # (0.24 against 0.61 s), and in shell_pull's wrinkling sheet it took about as many iterations.
 PROJECTION = "gauss-newton"
+# Newton's endgame reuses its last factorization: once a full step is below CHORD_BELOW × tolerance,
+# the next steps are chord steps, each the L-BFGS step (`_chord_step`) on that factor with the
+# gradient differences of the steps since (the quasi-Newton form of Liu et al., "Quasi-Newton
+# Methods for Real-Time Simulation of Hyperelastic Materials", 2017), at the cost of a gradient
+# and a back-substitution instead of a Hessian and a factorization; a chord step that did not
+# shrink to CHORD_RATIO of the step before, or does not descend, is followed by a fresh
+# factorization.
+CHORD_BELOW = 100.0
+CHORD_RATIO = 0.5
+# A chord step ends Newton only when it is below tolerance and the error its contraction leaves
+# (`_chord_error`) is below CHORD_ERROR × tolerance: a chord step converges linearly, where the
+# full Newton step below tolerance leaves an error of the order of its square.
+CHORD_ERROR = 0.1
+LBFGS_PAIRS = 8
 
 
 @dataclass(frozen=True)
@@ -89,6 +115,11 @@ class Factorizer:
 
     def solve(self, A: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
         """x with A x = b for symmetric A; raises np.linalg.LinAlgError when A is not positive definite."""
+        return self.factor(A, b)[1]
+
+    def factor(self, A: sp.csc_matrix, b: np.ndarray):
+        """(solve, x): a function b ↦ A⁻¹ b for symmetric positive-definite A (its factor, kept for
+        chord steps) and A⁻¹ b; raises np.linalg.LinAlgError when A is not positive definite."""
         if cholmod_available():
             from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
 
@@ -103,7 +134,7 @@ class Factorizer:
                 factor = definite_cholesky(self._symbolic, A)
             except CholmodNotPositiveDefiniteError as exc:
                 raise np.linalg.LinAlgError(str(exc)) from None
-            return factor(b)
+            return factor, factor(b)
         try:
             lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
@@ -112,7 +143,7 @@ class Factorizer:
         x = lu.solve(b)
         if not np.isfinite(x).all() or float(b @ x) <= 0.0:
             raise np.linalg.LinAlgError("not positive definite")
-        return x
+        return lu.solve, x
 
 
 def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = (),
@@ -178,7 +209,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
              contacts: tuple = ()) -> NewtonResult:
     """Newton on Φ from q0 (prescribed dofs already at their targets, above the ground) over the
     `free` (dofs,) bool dofs; see the module docstring. f: (3n,) N applied forces and gravity;
-    contacts: barrier terms (pipeline.sim.shell.contact) in Φ; no step goes into contact."""
+    contacts: barrier terms (pipeline.sim.shell.contact) in Φ; no step goes into contact. Once a
+    full step is below CHORD_BELOW × tolerance the next steps are chord steps (`_chord_step`)."""
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
@@ -188,27 +220,48 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     residual = 0.0
     if not len(idx):
         return NewtonResult(q, 0, 0.0, True, 0, timing)
-    for it in range(1, max_iterations + 1):
+    kept, pairs, last = None, [], None  # chord steps: the kept factor's solve, (s, y) pairs, the last step's size
+    value = grad = None
+    # max_iterations bounds the iterations that factorize; the chord steps between them as many again
+    it = newton_steps = 0
+    while True:
+        chord = kept is not None
+        if (not chord and newton_steps == max_iterations) or it == 2 * max_iterations:
+            break
+        it += 1
+        newton_steps += not chord
         t0 = time.perf_counter()
-        value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts, project=False)
-        g = grad[idx]
-        residual = float(np.abs(g).max())
-        H = hess[idx][:, idx].tocsc()
-        t1 = time.perf_counter()
-        timing["assembly"] += t1 - t0
-        step = _exact_step(factorizer, H, g)
-        factorizations += 1
-        if step is None:  # the exact Hessian is indefinite here: the projected one
-            t2 = time.perf_counter()
-            timing["solve"] += t2 - t1
-            H = objective(energy, q, f, inertia, 2, contacts)[2][idx][:, idx].tocsc()
+        if chord:
+            g = grad[idx]
+            residual = float(np.abs(g).max())
             t1 = time.perf_counter()
-            timing["assembly"] += t1 - t2
-            step, tries = _projected_step(factorizer, H, g)
-            factorizations += tries
+            step = _chord_step(kept, pairs, g)
+        else:
+            value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts, project=False)
+            g = grad[idx]
+            residual = float(np.abs(g).max())
+            H = hess[idx][:, idx].tocsc()
+            t1 = time.perf_counter()
+            timing["assembly"] += t1 - t0
+            exact = _exact_step(factorizer, H, g)
+            factorizations += 1
+            if exact is None:  # the exact Hessian is indefinite here: the projected one
+                t2 = time.perf_counter()
+                timing["solve"] += t2 - t1
+                H = objective(energy, q, f, inertia, 2, contacts)[2][idx][:, idx].tocsc()
+                t1 = time.perf_counter()
+                timing["assembly"] += t1 - t2
+                step, solve, tries = _projected_step(factorizer, H, g)
+                factorizations += tries
+            else:
+                step, solve = exact
+            pairs = []
         t2 = time.perf_counter()
         timing["solve"] += t2 - t1
         slope = float(g @ step)
+        if chord and not slope < 0.0:  # not a descent direction: a fresh factor
+            kept = None
+            continue
         alpha = 1.0
         if contacts:
             full = np.zeros(len(q))
@@ -224,34 +277,75 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
                 break
             alpha *= 0.5
         else:
-            # no decrease found: at the floor of round-off; q stays
             timing["line_search"] += time.perf_counter() - t2
-            return NewtonResult(q, it, residual, _small(step, is_x, tolerance, element_size), factorizations, timing)
+            if chord:  # a poor chord direction: a fresh factor
+                kept = None
+                continue
+            # no decrease found: at the floor of round-off; q stays
+            return NewtonResult(q, it, residual, _size(step, is_x, element_size) < tolerance, factorizations, timing)
         timing["line_search"] += time.perf_counter() - t2
-        q = trial
-        if _small(step if bounded else alpha * step, is_x, tolerance, element_size):
+        q_before, q = q, trial
+        size = _size(step if bounded else alpha * step, is_x, element_size)
+        if size < tolerance and (not chord or _chord_error(size, last) < CHORD_ERROR * tolerance):
             _, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
-    return NewtonResult(q, max_iterations, residual, False, factorizations, timing)
+        # chord steps while full steps stay small and each shrinks to CHORD_RATIO of the one before
+        kept = solve if (alpha == 1.0 and size < CHORD_BELOW * tolerance
+                         and not (chord and size > CHORD_RATIO * last)) else None
+        last = size
+        if kept is not None:
+            t3 = time.perf_counter()
+            value, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
+            timing["assembly"] += time.perf_counter() - t3
+            s_k, y_k = q[idx] - q_before[idx], grad[idx] - g
+            if float(s_k @ y_k) > 1e-12 * float(np.linalg.norm(s_k) * np.linalg.norm(y_k)):
+                pairs = (pairs + [(s_k, y_k, 1.0 / float(s_k @ y_k))])[-LBFGS_PAIRS:]
+    return NewtonResult(q, it, residual, False, factorizations, timing)
 
 
-def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray) -> np.ndarray | None:
-    """The Newton step −(H + μI)⁻¹ g with the exact Hessian H of the free dofs (μ the proximal shift),
-    or None when H + μI is not positive definite."""
+def _chord_error(size: float, last: float) -> float:
+    """The error left after a chord step of `size` that followed one of `last` (m): the geometric
+    tail size r/(1 − r) of steps contracting by r = size/last (∞ when they do not contract)."""
+    r = size / last if last > 0.0 else 1.0
+    return size * r / (1.0 - r) if r < 1.0 else float("inf")
+
+
+def _chord_step(solve, pairs: list, g: np.ndarray) -> np.ndarray:
+    """−B⁻¹ g for the L-BFGS matrix B built on the kept factor (B₀⁻¹ = `solve`, the Hessian of the
+    last factorized iterate) from the (s, y, 1/sᵀy) pairs of the steps since (Nocedal's two-loop
+    recursion); B is positive definite (every pair has sᵀy > 0), so the step descends."""
+    r = g.copy()
+    coefficients = []
+    for s_k, y_k, rho in reversed(pairs):  # loops over at most LBFGS_PAIRS pairs
+        a = rho * float(s_k @ r)
+        coefficients.append(a)
+        r -= a * y_k
+    r = solve(r)
+    for (s_k, y_k, rho), a in zip(pairs, reversed(coefficients)):
+        r += (a - rho * float(y_k @ r)) * s_k
+    return -r
+
+
+def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
+    """(the Newton step −(H + μI)⁻¹ g with the exact Hessian H of the free dofs (μ the proximal
+    shift), the factor's solve), or None when H + μI is not positive definite."""
     shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
     try:
-        return factorizer.solve(_plus_diagonal(H, np.full(len(g), shift)), -g)
+        solve, x = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
+        return x, solve
     except np.linalg.LinAlgError:
         return None
 
 
-def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray) -> tuple[np.ndarray, int]:
-    """The step −(H + μI)⁻¹ g with the projected Hessian H (μ the proximal shift, grown 100-fold
-    while a factorization meets a non-positive pivot) and the number of factorizations it took."""
+def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
+    """(the step −(H + μI)⁻¹ g with the projected Hessian H (μ the proximal shift, grown 100-fold
+    while a factorization meets a non-positive pivot), the factor's solve, the number of
+    factorizations it took)."""
     shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
     for tries in range(1, 9):
         try:
-            return factorizer.solve(_plus_diagonal(H, np.full(len(g), shift)), -g), tries
+            solve, x = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
+            return x, solve, tries
         except np.linalg.LinAlgError:
             shift = max(shift * 100.0, 1e-300)
     raise StageError("the shell's Newton system is not positive definite even with a large shift "
@@ -268,7 +362,9 @@ def _plus_diagonal(A: sp.spmatrix, d: np.ndarray) -> sp.spmatrix:
     return out
 
 
-def _small(step: np.ndarray, is_x: np.ndarray, tolerance: float, element_size: float) -> bool:
+def _size(step: np.ndarray, is_x: np.ndarray, element_size: float) -> float:
+    """The step's size for the stopping test (m): its largest position update, or its largest
+    edge-dof update times the mean element size when that is larger."""
     dx = float(np.abs(step[is_x]).max(initial=0.0))
     dphi = float(np.abs(step[~is_x]).max(initial=0.0)) * element_size
-    return dx < tolerance and dphi < tolerance
+    return max(dx, dphi)

@@ -248,6 +248,51 @@ def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations
     assert iterations[0] < iterations[1], iterations
 
 
+def test_the_chord_endgame_gives_the_same_motion_with_fewer_factorizations(monkeypatch):
+    """Once Newton's full steps are below CHORD_BELOW × newton_tolerance it reuses its last factor
+    (L-BFGS chord steps, `newton._chord_step`). With the chord steps switched off (CHORD_BELOW = 0)
+    the same falling, swinging sheet must pass through the same positions, within 10
+    newton_tolerance, and take more factorizations."""
+    from pipeline.sim.shell import newton
+
+    scene = shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
+                        damping_mass=0.5)
+    chord = all_steps(scene)
+    monkeypatch.setattr(newton, "CHORD_BELOW", 0.0)
+    fresh = all_steps(scene)
+    gap = max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(chord, fresh))
+    assert gap < 10 * scene.simulation.newton_tolerance, gap
+    assert all(x["converged"] for run in (chord, fresh) for s in run[1:] for x in s.report.newton)
+    counts = [sum(s.seconds["factorizations"] for s in run[1:]) for run in (chord, fresh)]
+    assert counts[0] < 0.9 * counts[1], counts
+
+
+def test_a_chord_step_meets_the_secant_condition_of_its_last_pair():
+    """The L-BFGS matrix B of a chord step maps the last step's gradient change back to the step
+    (B⁻¹ y = s, the secant condition), and with no pairs the step is the kept factor's Newton step."""
+    from pipeline.sim.shell.newton import _chord_step
+
+    rng = np.random.default_rng(3)
+    n = 12
+    R = rng.standard_normal((n, n))
+    A0 = R @ R.T + n * np.eye(n)
+    A1 = A0 + 0.3 * np.diag(rng.uniform(0.5, 2.0, n))  # the Hessian the steps see
+
+    def solve(b):
+        return np.linalg.solve(A0, b)
+
+    g = rng.standard_normal(n)
+    assert np.allclose(_chord_step(solve, [], g), -solve(g), rtol=1e-14, atol=0.0)
+    pairs = []
+    for _ in range(4):
+        s = rng.standard_normal(n)
+        y = A1 @ s
+        pairs.append((s, y, 1.0 / float(s @ y)))
+    s, y, _ = pairs[-1]
+    assert np.allclose(-_chord_step(solve, pairs, y), s, rtol=1e-10, atol=1e-12 * float(np.abs(s).max()))
+    assert float(g @ _chord_step(solve, pairs, g)) < 0.0  # a descent direction
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
