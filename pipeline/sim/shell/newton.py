@@ -113,10 +113,6 @@ class Factorizer:
         self._pattern = None
         self._symbolic = None
 
-    def solve(self, A: sp.csc_matrix, b: np.ndarray) -> np.ndarray:
-        """x with A x = b for symmetric A; raises np.linalg.LinAlgError when A is not positive definite."""
-        return self.factor(A, b)[1]
-
     def factor(self, A: sp.csc_matrix, b: np.ndarray):
         """(solve, x): a function b ↦ A⁻¹ b for symmetric positive-definite A (its factor, kept for
         chord steps) and A⁻¹ b; raises np.linalg.LinAlgError when A is not positive definite."""

@@ -226,6 +226,18 @@ def test_with_damping_the_mechanical_energy_never_increases(damping_mass, dampin
     assert np.diff(total).max() <= 1e-9 * scale, np.diff(total)
 
 
+def swinging_sheet():
+    """A 10 cm sheet held at its two top corners, falling and swinging (8 steps of 4 substeps): the
+    scene of the Newton-start and chord-step comparisons."""
+    return shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
+                       damping_mass=0.5)
+
+
+def largest_gap(run: list, other: list) -> float:
+    """The largest distance (m) between the two runs' positions of one node at one step."""
+    return max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(run, other))
+
+
 def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations(monkeypatch):
     """Newton starts an implicit Euler substep from x̂ + h² a (the last substep's acceleration a,
     while the motion is smooth: `mechanics._newton_start`). Started from the predictor x̂ alone (a
@@ -236,13 +248,12 @@ def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations
 
     from pipeline.sim.shell import mechanics as shell
 
-    scene = shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
-                        damping_mass=0.5)
+    scene = swinging_sheet()
     extrapolated = all_steps(scene)
     step = shell.step
     monkeypatch.setattr(shell, "step", lambda state, sc, k: step(replace(state, a=None), sc, k))
     predicted = all_steps(scene)
-    gap = max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(extrapolated, predicted))
+    gap = largest_gap(extrapolated, predicted)
     assert gap < 10 * scene.simulation.newton_tolerance, gap
     iterations = [sum(x["iterations"] for s in run[1:] for x in s.report.newton) for run in (extrapolated, predicted)]
     assert iterations[0] < iterations[1], iterations
@@ -255,12 +266,11 @@ def test_the_chord_endgame_gives_the_same_motion_with_fewer_factorizations(monke
     newton_tolerance, and take more factorizations."""
     from pipeline.sim.shell import newton
 
-    scene = shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
-                        damping_mass=0.5)
+    scene = swinging_sheet()
     chord = all_steps(scene)
     monkeypatch.setattr(newton, "CHORD_BELOW", 0.0)
     fresh = all_steps(scene)
-    gap = max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(chord, fresh))
+    gap = largest_gap(chord, fresh)
     assert gap < 10 * scene.simulation.newton_tolerance, gap
     assert all(x["converged"] for run in (chord, fresh) for s in run[1:] for x in s.report.newton)
     counts = [sum(s.seconds["factorizations"] for s in run[1:]) for run in (chord, fresh)]
