@@ -13,12 +13,13 @@ distance) is the sheet's thickness: resting paper floats at most one thickness a
 the barrier pushes with 1.19 κ_i d̂ = 11.9 × the node's weight, so a resting sheet's weight is carried
 between d̂/2 and d̂, and loads far above its weight push it closer, never through.
 
-Not here: contact between pieces or a sheet's own folds (self-contact), and friction.
+The sheet's pieces and folds (`[simulation] contact`) meet through ipctk's barrier and continuous
+collision detection (`SheetContact`, below). Not here: friction.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import wraps
 
 import numpy as np
@@ -166,6 +167,9 @@ class SheetContact:
     mesh: object
     potential: object
     dhat: float
+    # (lo, hi, candidates) of the last `max_step`: the candidates of its swept boxes inflated by d̂/2,
+    # which hold every pair closer than d̂ at any x between lo and hi (n, 3) (`_collisions`)
+    swept: tuple | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     @CONTACT_TIME.timed
@@ -200,7 +204,14 @@ class SheetContact:
         import ipctk
 
         collisions = ipctk.NormalCollisions()
-        collisions.build(self.mesh, np.asfortranarray(x), self.dhat)
+        X = np.asfortranarray(x)
+        if self.swept is not None and self.swept[0].shape == x.shape and bool(
+                np.all(x >= self.swept[0]) and np.all(x <= self.swept[1])):
+            # x lies in the last line search's swept boxes: its candidates hold every active pair
+            # (a fresh broad phase would find the same ones; ipctk's own build inflates by d̂/2 too)
+            collisions.build(self.swept[2], self.mesh, X, self.dhat)
+        else:
+            collisions.build(self.mesh, X, self.dhat)
         return collisions
 
     @CONTACT_TIME.timed
@@ -223,7 +234,13 @@ class SheetContact:
         """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD)."""
         import ipctk
 
+        # One broad phase per line search: the swept boxes inflated by d̂/2 give the CCD's candidates
+        # and every active pair of the barrier terms at the points the line search tries (`swept`).
         # Additive CCD (Li et al. 2021): conservative like the default Tight-Inclusion CCD, and 150x
         # faster where a step does meet contact (0.04 against 5.8 s on the test's eight slowest steps).
-        return float(ipctk.compute_collision_free_stepsize(self.mesh, np.asfortranarray(x), np.asfortranarray(x + dx),
-                                                           0.0, ipctk.LBVH(), ipctk.AdditiveCCD()))
+        end = x + dx
+        X0, X1 = np.asfortranarray(x), np.asfortranarray(end)
+        candidates = ipctk.Candidates()
+        candidates.build(self.mesh, X0, X1, 0.5 * self.dhat, ipctk.LBVH())
+        self.swept = (np.minimum(x, end), np.maximum(x, end), candidates)
+        return float(candidates.compute_collision_free_stepsize(self.mesh, X0, X1, 0.0, ipctk.AdditiveCCD()))

@@ -607,7 +607,9 @@ def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose:
 
 def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     """`iterations` more Newton iterations on the trial's sheet (every free dof, the loads as they
-    are); returns the potential after them (J)."""
+    are: a break's release flows out through the whole sheet and the spring grips, and a relaxation
+    of the crack's neighbourhood alone found too little of it, README "Tearing energy"); returns
+    the potential after them (J)."""
     sim = scene.simulation
     energy, fr = trial.state.energy, trial.frame
     result = minimize(energy, trial.q, fr.free, fr.f_total, trial.inertia, sim.newton_tolerance, iterations,

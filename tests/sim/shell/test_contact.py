@@ -172,6 +172,28 @@ def test_sheet_contact_weight_scale_and_no_step_passes_through():
     assert far.terms(_two_squares(2 * T)[1], 0)[0] == 0.0  # beyond d̂: no energy
 
 
+def test_barrier_terms_from_the_line_search_candidates_equal_a_fresh_broad_phase():
+    """`max_step` keeps its swept candidates for the points the line search tries: at every point
+    between x and x + dx the barrier's value, gradient and Hessian are those of a contact that runs
+    its own broad phase (to the last bit), and a point outside the swept boxes gets a fresh one."""
+    contact, x = _two_squares(3.0 * T)  # beyond d̂: no pair active at the start
+    fresh, _ = _two_squares(3.0 * T)
+    rng = np.random.default_rng(11)
+    dx = np.zeros_like(x)
+    dx[4:] = [0.004, -0.002, -2.8 * T] + rng.normal(size=(4, 3)) * 0.1 * T  # down into d̂ and sideways
+    alpha = contact.max_step(x, dx)
+    assert contact.swept is not None and alpha > 0.5
+    active = 0
+    for a in (0.0, 0.25, 0.5, 0.95 * alpha, alpha, 1.4):  # the last one lies outside the swept boxes
+        y = x + a * dx
+        v0, g0, h0 = contact.terms(y, 2)
+        v1, g1, h1 = fresh.terms(y, 2)
+        assert v0 == v1 and np.array_equal(g0, g1)
+        assert (h0 - h1).count_nonzero() == 0
+        active += v0 > 0
+    assert active >= 2  # the path does pass through the barrier's range
+
+
 def test_a_cut_sheet_at_rest_has_no_contact_between_its_coincident_copies():
     from pipeline.sim.shell.mechanics import initial_state
 
