@@ -200,6 +200,35 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
     return value, grad, hess, {**ev.parts, "contact": barrier}
 
 
+class FreeBlock:
+    """H[idx][:, idx] as CSC for the Hessians H (CSR, all dofs) of one Newton solve over the free
+    dofs `idx`, or its lower triangle alone (`lower`: all CHOLMOD reads; SuperLU needs the whole
+    block). Where each entry of the block sits in H's data is found once per pattern (scipy's
+    indexing run on the entry numbers); after that a block is one gather of H's data, the same
+    numbers in the same places as the indexing gives. Without contact every iteration's Hessian has
+    the energy's scatter pattern; contact changes it, and the map is found again. At 10k triangles
+    (30k free dofs, 1.6M entries) 24–35 ms for the indexing, 13–16 ms for the whole block's gather."""
+
+    def __init__(self, idx: np.ndarray, lower: bool = False):
+        self.idx, self.lower = idx, lower
+        self._pattern = None
+
+    def __call__(self, hess: sp.csr_matrix) -> sp.csc_matrix:
+        pattern = (hess.indptr, hess.indices)
+        if not same_pattern(self._pattern, pattern):
+            numbers = sp.csr_matrix((np.arange(1, hess.nnz + 1, dtype=np.float64), hess.indices, hess.indptr),
+                                    shape=hess.shape)
+            block = numbers[self.idx][:, self.idx].tocsc()
+            if self.lower:
+                block = sp.tril(block, format="csc")
+                block.sort_indices()
+            self._take = block.data.astype(np.int64) - 1
+            self._indices, self._indptr = block.indices, block.indptr
+            self._pattern = (hess.indptr.copy(), hess.indices.copy())
+        k = len(self.idx)
+        return sp.csc_matrix((hess.data[self._take], self._indices, self._indptr), shape=(k, k))
+
+
 def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
              tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer,
              contacts: tuple = ()) -> NewtonResult:
@@ -216,6 +245,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     residual = 0.0
     if not len(idx):
         return NewtonResult(q, 0, 0.0, True, 0, timing)
+    free_block = FreeBlock(idx, lower=cholmod_available())
     kept, pairs, last = None, [], None  # chord steps: the kept factor's solve, (s, y) pairs, the last step's size
     value = grad = None
     # max_iterations bounds the iterations that factorize; the chord steps between them as many again
@@ -236,7 +266,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts, project=False)
             g = grad[idx]
             residual = float(np.abs(g).max())
-            H = hess[idx][:, idx].tocsc()
+            H = free_block(hess)
             t1 = time.perf_counter()
             timing["assembly"] += t1 - t0
             exact = _exact_step(factorizer, H, g)
@@ -244,7 +274,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             if exact is None:  # the exact Hessian is indefinite here: the projected one
                 t2 = time.perf_counter()
                 timing["solve"] += t2 - t1
-                H = objective(energy, q, f, inertia, 2, contacts)[2][idx][:, idx].tocsc()
+                H = free_block(objective(energy, q, f, inertia, 2, contacts)[2])
                 t1 = time.perf_counter()
                 timing["assembly"] += t1 - t2
                 step, solve, tries = _projected_step(factorizer, H, g)

@@ -303,6 +303,36 @@ def test_a_chord_step_meets_the_secant_condition_of_its_last_pair():
     assert float(g @ _chord_step(solve, pairs, g)) < 0.0  # a descent direction
 
 
+def test_the_free_block_gather_equals_scipy_indexing_bit_for_bit():
+    """Newton's free block (`FreeBlock`: one gather by a map found once per pattern) is H[idx][:, idx]
+    as CSC to the last bit (or its lower triangle, as CHOLMOD gets it), explicit zeros kept, for the
+    same pattern with new values and after the pattern changes (contact adds entries)."""
+    import scipy.sparse as sp
+
+    from pipeline.sim.shell.newton import FreeBlock
+
+    rng = np.random.default_rng(8)
+    n = 40
+    A = sp.random(n, n, density=0.2, random_state=rng, format="csr")
+    A = (A + A.T + sp.identity(n)).tocsr()
+    A.data[::7] = 0.0  # explicit zeros stay in the pattern
+    idx = np.flatnonzero(rng.random(n) < 0.7)
+    B = sp.random(n, n, density=0.05, random_state=rng, format="csr")
+    C = A.copy()
+    C.data = rng.standard_normal(C.nnz)
+    for lower in (False, True):  # the whole block; its lower triangle (what CHOLMOD reads)
+        block = FreeBlock(idx, lower=lower)
+        for H in (A, C, (A + B + B.T).tocsr()):  # same pattern, new values; a new pattern
+            expected = H[idx][:, idx].tocsc()
+            if lower:
+                expected = sp.tril(expected, format="csc")
+                assert expected.nnz < H[idx][:, idx].nnz
+            got = block(H)
+            assert got.format == "csc" and got.shape == expected.shape
+            assert np.array_equal(got.indptr, expected.indptr) and np.array_equal(got.indices, expected.indices)
+            assert np.array_equal(got.data.view(np.int64), expected.data.view(np.int64))
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
