@@ -99,22 +99,10 @@ class ScatterPattern:
         itype = np.int32 if nnz < 2**31 - 1 else np.int64
         self.positions = (indptr[gdofs][:, :, None] + colprefix[pair] + local_comps[None, None, :]).astype(itype)
         self.indptr, self.indices, self.nnz, self.n_dofs = indptr, indices, nnz, n_dofs
-        self._ukeys, self._n_nodes, self._first, self._colprefix = ukeys, n_nodes, first, colprefix
         self.dofs = gdofs
 
-    def sub_positions(self, node_ids: np.ndarray, local_nodes: np.ndarray, local_comps: np.ndarray) -> np.ndarray:
-        """(k, p, p) data positions of smaller elements whose (k, q) nodes all lie in one element
-        of this pattern (so every node pair is in it), local dofs as in the constructor."""
-        keys = node_ids[:, local_nodes, None] * self._n_nodes + node_ids[:, None, local_nodes]
-        pair = np.searchsorted(self._ukeys, keys)
-        if np.any(self._ukeys[np.minimum(pair, len(self._ukeys) - 1)] != keys):
-            raise ValueError("ScatterPattern.sub_positions: a node pair outside the pattern")
-        gdofs = self._first[node_ids[:, local_nodes]] + local_comps
-        return (self.indptr[gdofs][:, :, None] + self._colprefix[pair] + local_comps[None, None, :]).astype(
-            self.positions.dtype)
-
     def assemble(self, Ke: np.ndarray, extra: tuple | None = None) -> sp.csr_matrix:
-        """CSR sum of (m, d, d) element matrices, plus `extra` = (matrices, `sub_positions`) when
+        """CSR sum of (m, d, d) element matrices, plus `extra` = (matrices, their data positions) when
         given (summed in a fixed order: deterministic)."""
         data = np.bincount(self.positions.ravel(), weights=Ke.ravel(), minlength=self.nnz)
         if extra is not None:
@@ -250,11 +238,19 @@ class ShellEnergy:
         return self._pattern
 
     def _edge_positions(self) -> np.ndarray:
-        """(e, 12, 12) data positions of the edge stencils' ψ Hessians (cached with the pattern)."""
+        """(e, 12, 12) data positions of the edge stencils' ψ Hessians (cached with the pattern): each
+        edge's four vertices (bending.edge_stencil) are among the six of a face beside it (its corners
+        and the vertices across its edges), so they are gathered from that face's positions."""
         if self._edge_pos is None:
-            local_nodes = np.repeat(np.arange(4), 3)
-            local_comps = np.tile(np.arange(3), 4)
-            self._edge_pos = self.pattern().sub_positions(bending.edge_stencil(self.topology), local_nodes, local_comps)
+            top = self.topology
+            face = np.where(top.edge_faces[:, 0] >= 0, top.edge_faces[:, 0], top.edge_faces[:, 1])
+            across = np.where(top.opposite >= 0, top.opposite, self.tris)
+            six = np.concatenate([self.tris, across], axis=1)[face]  # (e, 6): the face's vertex slots
+            hit = six[:, None, :] == bending.edge_stencil(top)[:, :, None]  # (e, 4, 6)
+            if not hit.any(axis=2).all():
+                raise ValueError("ShellEnergy: an edge stencil's vertex is not in its face's stencil")
+            local = (3 * hit.argmax(axis=2)[:, :, None] + np.arange(3)).reshape(len(face), 12)
+            self._edge_pos = self.pattern().positions[face[:, None, None], local[:, :, None], local[:, None, :]]
         return self._edge_pos
 
     def element_terms(self, q: np.ndarray, order: int = 2, project: bool | str = True,

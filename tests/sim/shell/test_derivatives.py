@@ -191,3 +191,25 @@ def test_cross_product_derivatives_equal_the_literal_block_loops_bit_for_bit(pc,
     p[40:60] = -0.0
     assert bending._cross_jacobian(p, q, pc, qc).tobytes() == _literal_cross_jacobian(p, q, pc, qc).tobytes()
     assert bending._cross_second(g, pc, qc).tobytes() == _literal_cross_second(g, pc, qc).tobytes()
+
+
+@pytest.mark.parametrize("kind", ["grid", "jittered"])
+def test_edge_stencil_positions_are_the_csr_entries_of_their_dof_pairs(kind):
+    """The data positions of the edge stencils' Hessians (gathered from a face beside each edge)
+    are, for every one of the 12 × 12 dof pairs of every edge, the CSR entry of that (row, column)
+    pair, found literally by a search of the pattern's sorted (row, column) keys; boundary edges
+    (one face, the missing vertex replaced by the edge's first) included."""
+    mesh = mesh_of(kind, 0.02, 0.015, 4, seed=2)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, NU), 1e-3)
+    pattern = energy.pattern()
+    got = energy._edge_positions()
+    stencil = bending.edge_stencil(energy.topology)  # (e, 4)
+    dofs = (3 * stencil[:, :, None] + np.arange(3)).reshape(len(stencil), 12)
+    rows = np.repeat(np.arange(energy.n_dofs), np.diff(pattern.indptr))
+    keys = rows * energy.n_dofs + pattern.indices  # sorted: CSR rows in order, columns sorted
+    assert np.all(np.diff(keys) > 0)
+    wanted = dofs[:, :, None] * energy.n_dofs + dofs[:, None, :]
+    expected = np.searchsorted(keys, wanted)
+    assert np.array_equal(keys[expected], wanted)  # every pair is in the pattern
+    assert energy.topology.boundary.any()
+    assert got.shape == expected.shape and np.array_equal(got, expected)
