@@ -106,16 +106,24 @@ class NewtonResult:
 
 class Factorizer:
     """Sparse symmetric positive-definite solves that reuse CHOLMOD's symbolic analysis (the fill-
-    reducing ordering) while the matrix pattern stays the same: across Newton iterations, substeps
-    and steps until the topology or the free set changes."""
+    reducing ordering) while the matrix pattern stays the same, and Newton's free-block map
+    (`FreeBlock`) while the free dofs stay the same: across Newton iterations, substeps and steps
+    until the topology or the free set changes."""
 
     def __init__(self):
         self._pattern = None
         self._symbolic = None
+        self._block = None
+
+    def free_block(self, idx: np.ndarray) -> "FreeBlock":
+        """The FreeBlock of the free dofs `idx` (the last one while `idx` is the same)."""
+        if self._block is None or not np.array_equal(self._block.idx, idx):
+            self._block = FreeBlock(idx, lower=cholmod_available())
+        return self._block
 
     def factor(self, A: sp.csc_matrix, b: np.ndarray):
-        """(solve, x): a function b ↦ A⁻¹ b for symmetric positive-definite A (its factor, kept for
-        chord steps) and A⁻¹ b; raises np.linalg.LinAlgError when A is not positive definite."""
+        """(x, solve): A⁻¹ b and a function b ↦ A⁻¹ b (A's factor, kept for chord steps) for
+        symmetric positive-definite A; raises np.linalg.LinAlgError when A is not positive definite."""
         if cholmod_available():
             from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
 
@@ -130,7 +138,7 @@ class Factorizer:
                 factor = definite_cholesky(self._symbolic, A)
             except CholmodNotPositiveDefiniteError as exc:
                 raise np.linalg.LinAlgError(str(exc)) from None
-            return factor, factor(b)
+            return factor(b), factor
         try:
             lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
@@ -139,7 +147,7 @@ class Factorizer:
         x = lu.solve(b)
         if not np.isfinite(x).all() or float(b @ x) <= 0.0:
             raise np.linalg.LinAlgError("not positive definite")
-        return lu.solve, x
+        return x, lu.solve
 
 
 def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = (),
@@ -203,7 +211,7 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
 class FreeBlock:
     """H[idx][:, idx] as CSC for the Hessians H (CSR, all dofs) of one Newton solve over the free
     dofs `idx`, or its lower triangle alone (`lower`: all CHOLMOD reads; SuperLU needs the whole
-    block). Where each entry of the block sits in H's data is found once per pattern (scipy's
+    block); kept by the Factorizer across a sheet's solves. Where each entry of the block sits in H's data is found once per pattern (scipy's
     indexing run on the entry numbers); after that a block is one gather of H's data, the same
     numbers in the same places as the indexing gives. Without contact every iteration's Hessian has
     the energy's scatter pattern; contact changes it, and the map is found again. At 10k triangles
@@ -245,7 +253,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     residual = 0.0
     if not len(idx):
         return NewtonResult(q, 0, 0.0, True, 0, timing)
-    free_block = FreeBlock(idx, lower=cholmod_available())
+    free_block = factorizer.free_block(idx)
     kept, pairs, last = None, [], None  # chord steps: the kept factor's solve, (s, y) pairs, the last step's size
     value = grad = None
     # max_iterations bounds the iterations that factorize; the chord steps between them as many again
@@ -357,8 +365,7 @@ def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
     shift), the factor's solve), or None when H + μI is not positive definite."""
     shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
     try:
-        solve, x = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
-        return x, solve
+        return factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
     except np.linalg.LinAlgError:
         return None
 
@@ -370,7 +377,7 @@ def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
     shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
     for tries in range(1, 9):
         try:
-            solve, x = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
+            x, solve = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
             return x, solve, tries
         except np.linalg.LinAlgError:
             shift = max(shift * 100.0, 1e-300)
