@@ -29,6 +29,8 @@ Gauss–Newton drops the bending curvature term Σ_i (Q II)_i ∇²II_i, which m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
+from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -56,6 +58,9 @@ class Evaluation:
     parts: dict
     grad: np.ndarray | None
     hess: sp.csr_matrix | None
+    # with evaluate(..., fallback=True) and the exact Hessian: a function giving the Gauss–Newton
+    # projected Hessian (project=True) of the same q from this evaluation's element pass
+    projected: Callable[[], sp.csr_matrix] | None = None
 
 
 class ScatterPattern:
@@ -254,11 +259,13 @@ class ShellEnergy:
         return self._edge_pos
 
     def element_terms(self, q: np.ndarray, order: int = 2, project: bool | str = True,
-                      terms: tuple = TERMS):
+                      terms: tuple = TERMS, fallback: bool = False):
         """Per face: membrane energy (m,), bending energy (m,), gradient (m, 21) over `self.dofs`
         and the Hessian as (face part (m, 21, 21) over `self.dofs`, edge part (e, 12, 12) over the
         edge stencils `bending.edge_stencil` or None) (None above `order`); see `evaluate` for
-        `project`, `terms`."""
+        `project`, `terms`. With `fallback` (order 2, project=False) a fifth item: a function
+        giving the Gauss–Newton Hessian (project=True) as the same pair, from this pass's
+        intermediates (the same operations on the same numbers: bit for bit)."""
         x, phi = self.split(q)
         unknown = set(terms) - set(TERMS)
         if unknown:
@@ -278,7 +285,10 @@ class ShellEnergy:
         if order < 2:
             return Em, Eb, g, None
         mode = _projection(project)
+        if fallback and mode != "none":
+            raise ValueError("ShellEnergy: fallback=True goes with the exact Hessian (project=False)")
         K = np.transpose(sff.L, (0, 2, 1)) @ Q @ sff.L  # (m, 6, 6): ∇IIᵀ Q ∇II = Uᵀ K U (Gauss–Newton, PSD)
+        gauss_newton = partial(_gauss_newton_pair, K.copy(), Hm, sff.U) if fallback else None
         if mode != "gauss-newton":
             K += sff.rank_coefficients(w)
         H = np.transpose(sff.U, (0, 2, 1)) @ (K @ sff.U)
@@ -303,23 +313,36 @@ class ShellEnergy:
         H[:, :9, :9] += Hm
         if mode == "eigen":
             H = project_psd(H)
+        if fallback:
+            return Em, Eb, g, (H, He), gauss_newton
         return Em, Eb, g, (H, He)
 
-    def evaluate(self, q, order: int = 2, project: bool | str = True, terms: tuple = TERMS) -> Evaluation:
+    def evaluate(self, q, order: int = 2, project: bool | str = True, terms: tuple = TERMS,
+                 fallback: bool = False) -> Evaluation:
         """Energy (J) at q, with its gradient (order ≥ 1) and sparse Hessian (order 2). project:
         False (exact Hessian), True or "gauss-newton" (Gauss–Newton bending, clamped membrane),
         "eigen" (per-face eigenvalue clamping of the whole element);
-        terms: the energies included, a subset of ("membrane", "bending") (an excluded one counts 0)."""
-        Em, Eb, g, H = self.element_terms(q, order, project, terms)
+        terms: the energies included, a subset of ("membrane", "bending") (an excluded one counts 0);
+        fallback (order 2, project=False): also keep `Evaluation.projected`, the Gauss–Newton Hessian
+        from the same element pass (Newton's fallback where the exact one is indefinite: it saves
+        the kinematics, the membrane and the second fundamental form of a second pass)."""
+        out = self.element_terms(q, order, project, terms, fallback=fallback and order >= 2)
+        Em, Eb, g, H = out[:4]
         parts = {"membrane": float(np.sum(Em)), "bending": float(np.sum(Eb))}
         grad = None
         if g is not None:
             grad = np.bincount(self.dofs.ravel(), weights=g.ravel(), minlength=self.n_dofs)
-        hess = None
+        hess = projected = None
         if H is not None:
-            pattern = self.pattern()
-            hess = pattern.assemble(H[0], None if H[1] is None else (H[1], self._edge_positions()))
-        return Evaluation(value=parts["membrane"] + parts["bending"], parts=parts, grad=grad, hess=hess)
+            hess = self._assemble(H)
+        if len(out) > 4:
+            projected = lambda: self._assemble(out[4]())  # noqa: E731
+        return Evaluation(value=parts["membrane"] + parts["bending"], parts=parts, grad=grad, hess=hess,
+                          projected=projected)
+
+    def _assemble(self, H: tuple) -> sp.csr_matrix:
+        """The CSR Hessian of element_terms' (face part, edge part or None)."""
+        return self.pattern().assemble(H[0], None if H[1] is None else (H[1], self._edge_positions()))
 
     # -- stress and moment ---------------------------------------------------------------------------
     def membrane_stress(self, x: np.ndarray) -> np.ndarray:
@@ -342,6 +365,14 @@ class ShellEnergy:
                         shift: np.ndarray | None = None) -> np.ndarray:
         """Edge dofs for this topology from another's (`topology.carry_edge_dofs`)."""
         return carry_edge_dofs(old_topology, old_theta, self.topology, shift)
+
+
+def _gauss_newton_pair(K: np.ndarray, Hm: np.ndarray, U: np.ndarray) -> tuple:
+    """element_terms' Hessian pair for project="gauss-newton" from its parts: K (m, 6, 6) = ∇IIᵀ Q ∇II
+    in the reduced coordinates U (m, 6, 21), Hm (m, 9, 9) the exact membrane Hessian."""
+    H = np.transpose(U, (0, 2, 1)) @ (K @ U)
+    H[:, :9, :9] += project_psd(Hm)
+    return H, None
 
 
 def _projection(project) -> str:

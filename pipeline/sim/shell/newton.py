@@ -151,12 +151,15 @@ class Factorizer:
 
 
 def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = (),
-              project: bool | str = PROJECTION):
+              project: bool | str = PROJECTION, fallback: bool = False):
     """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs; the elastic part
     PSD-projected as `project` says: PROJECTION, or False for the exact one) over all dofs, and the
     energy's parts ({"membrane", "bending", "contact"}, J). ∇Φ at the prescribed
     dofs is the force the supports exert on the sheet. contacts: barrier terms
-    (pipeline.sim.shell.contact: the ground, the sheet's own pieces) on the positions."""
+    (pipeline.sim.shell.contact: the ground, the sheet's own pieces) on the positions. With
+    `fallback` (order 2, project=False) a fifth item: a function giving the Hessian of
+    project=PROJECTION at q from the same evaluation (its element pass and contact terms; bit for bit
+    the Hessian a second call would give), or None where Φ is infinite."""
     nx = 3 * energy.n_vertices
     x = q[:nx]
     barrier, contact_grad, contact_hess = 0.0, None, None
@@ -164,14 +167,18 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
         value, g, H = term.terms(x.reshape(-1, 3), order)
         barrier += value
         if not np.isfinite(barrier):  # a trial point in contact: reject it without the energy
-            return float("inf"), None, None, {"membrane": float("nan"), "bending": float("nan"), "contact": barrier}
+            out = float("inf"), None, None, {"membrane": float("nan"), "bending": float("nan"), "contact": barrier}
+            return out + (None,) if fallback else out
         if g is not None:
             contact_grad = g if contact_grad is None else contact_grad + g
         if H is not None:
             contact_hess = H if contact_hess is None else contact_hess + H
-    ev = energy.evaluate(q, order=order, project=project)
+    fallback = fallback and order >= 2
+    if fallback and project is not False:
+        raise ValueError("objective: fallback=True goes with the exact Hessian (project=False)")
+    ev = energy.evaluate(q, order=order, project=project, fallback=fallback)
     value = ev.value - float(f @ x) + barrier
-    grad = hess = None
+    grad = None
     if order >= 1:
         grad = ev.grad.copy()
         grad[:nx] -= f
@@ -190,22 +197,30 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
             grad[:nx] += m3 * d_hat / h**2 + inertia.alpha / h * m3 * d_start
             if inertia.beta > 0.0:
                 grad += inertia.beta / h * (inertia.K_start @ dq)
-        if order >= 2:
+
+    def full_hessian(elastic: sp.csr_matrix) -> sp.csr_matrix:
+        """Φ's Hessian from the elastic one: the inertia, damping and contact terms added."""
+        hess = elastic
+        if inertia is not None:
             diag = np.zeros(len(q))
             diag[:nx] = m3 / h**2 + inertia.alpha / h * m3
-            hess = _plus_diagonal(ev.hess, diag)
+            hess = _plus_diagonal(elastic, diag)
             if inertia.beta > 0.0:
                 K = inertia.K_start
                 if np.array_equal(K.indptr, hess.indptr) and np.array_equal(K.indices, hess.indices):
                     hess.data += (inertia.beta / h) * K.data  # one pattern: kept (see _plus_diagonal)
                 else:
                     hess = hess + (inertia.beta / h) * K
-    elif order >= 2:
-        hess = ev.hess
-    if contact_hess is not None and order >= 2:
-        pad = len(q) - nx
-        hess = hess + sp.block_diag([contact_hess, sp.csr_matrix((pad, pad))], format="csr")
-    return value, grad, hess, {**ev.parts, "contact": barrier}
+        if contact_hess is not None:
+            pad = len(q) - nx
+            hess = hess + sp.block_diag([contact_hess, sp.csr_matrix((pad, pad))], format="csr")
+        return hess
+
+    hess = full_hessian(ev.hess) if order >= 2 else None
+    out = value, grad, hess, {**ev.parts, "contact": barrier}
+    if fallback:
+        return out + ((lambda: full_hessian(ev.projected())),)
+    return out
 
 
 class FreeBlock:
@@ -271,7 +286,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             t1 = time.perf_counter()
             step = _chord_step(kept, pairs, g)
         else:
-            value, grad, hess, _ = objective(energy, q, f, inertia, 2, contacts, project=False)
+            value, grad, hess, _, projected = objective(energy, q, f, inertia, 2, contacts, project=False,
+                                                        fallback=True)
             g = grad[idx]
             residual = float(np.abs(g).max())
             H = free_block(hess)
@@ -279,10 +295,10 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             timing["assembly"] += t1 - t0
             exact = _exact_step(factorizer, H, g)
             factorizations += 1
-            if exact is None:  # the exact Hessian is indefinite here: the projected one
+            if exact is None:  # the exact Hessian is indefinite here: the projected one (same pass)
                 t2 = time.perf_counter()
                 timing["solve"] += t2 - t1
-                H = free_block(objective(energy, q, f, inertia, 2, contacts)[2])
+                H = free_block(projected())
                 t1 = time.perf_counter()
                 timing["assembly"] += t1 - t2
                 step, solve, tries = _projected_step(factorizer, H, g)

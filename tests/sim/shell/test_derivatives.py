@@ -142,6 +142,30 @@ def test_evaluation_is_deterministic():
         assert np.array_equal(other.hess.indices, a.hess.indices)
 
 
+@pytest.mark.parametrize("terms", CASES)
+@pytest.mark.parametrize("clamp", [False, "box"])
+def test_the_fallback_hessian_equals_a_projected_evaluation_bit_for_bit(clamp, terms):
+    """`evaluate(..., project=False, fallback=True).projected()` (Newton's fallback, from the exact
+    evaluation's element pass) is the Hessian of `evaluate(..., project=True)` to the last bit, on a
+    compressed, bent state where the projection changes it; the exact Hessian, value and gradient
+    are those of a plain exact evaluation."""
+    energy = small_energy(clamp)
+    q = random_state(energy, np.random.default_rng(12), bend=20.0)
+    q[:3 * energy.n_vertices] *= 0.9
+    both = energy.evaluate(q, 2, project=False, terms=terms, fallback=True)
+    exact = energy.evaluate(q, 2, project=False, terms=terms)
+    projected = energy.evaluate(q, 2, project=True, terms=terms)
+    got = both.projected()
+    assert abs(got - exact.hess).max() > 1e-6 * abs(exact.hess).max()  # the projection has work to do
+    assert np.array_equal(got.indptr, projected.hess.indptr) and np.array_equal(got.indices, projected.hess.indices)
+    assert got.data.tobytes() == projected.hess.data.tobytes()
+    assert both.hess.data.tobytes() == exact.hess.data.tobytes()
+    assert both.value == exact.value and both.grad.tobytes() == exact.grad.tobytes()
+    assert exact.projected is None
+    with pytest.raises(ValueError, match="fallback"):
+        energy.evaluate(q, 2, project=True, fallback=True)
+
+
 def test_unknown_projection_or_term_is_an_error():
     energy = small_energy(False)
     q = random_state(energy, np.random.default_rng(0))

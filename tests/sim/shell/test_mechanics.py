@@ -333,6 +333,40 @@ def test_the_free_block_gather_equals_scipy_indexing_bit_for_bit():
             assert np.array_equal(got.data.view(np.int64), expected.data.view(np.int64))
 
 
+def test_newtons_fallback_hessian_equals_the_projected_objective_bit_for_bit():
+    """objective(..., project=False, fallback=True)'s fifth item (the projected Hessian Newton falls
+    back to where the exact one is indefinite, from the same evaluation) equals objective(...)'s
+    Hessian to the last bit, with inertia, both dampings and a ground barrier in range."""
+    from pipeline.sim.fem import plane_stress_matrix
+    from pipeline.sim.shell.contact import Ground
+    from pipeline.sim.shell.energy import ShellEnergy
+    from pipeline.sim.shell.newton import Inertia, objective
+    from tests.sim.shell.cases import mesh_of
+
+    mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, 0.3), 1e-3)
+    rng = np.random.default_rng(13)
+    n = energy.n_vertices
+    x = np.column_stack([0.9 * mesh.rest, 5.0 * mesh.rest[:, 0] ** 2]) + rng.normal(scale=2e-4, size=(n, 3))
+    q = np.concatenate([x.ravel(), rng.normal(scale=0.1, size=energy.n_edges)])
+    q0 = q + rng.normal(scale=1e-4, size=len(q))
+    inertia = Inertia(mass=rng.uniform(1e-4, 2e-4, n), x_hat=x + 1e-4, x_start=x - 1e-4, q_start=q0, h=0.01,
+                      alpha=0.5, beta=1e-3, K_start=energy.evaluate(q0, 2, project=True).hess)
+    ground = Ground(height=float(x[:, 2].min()) - 5e-5, dhat=1e-4, stiffness=np.full(n, 1.0),
+                    active=np.ones(n, dtype=bool))
+    f = rng.normal(size=3 * n)
+    value, grad, hess, parts, projected = objective(energy, q, f, inertia, 2, (ground,), project=False,
+                                                    fallback=True)
+    plain = objective(energy, q, f, inertia, 2, (ground,), project=False)
+    expected = objective(energy, q, f, inertia, 2, (ground,))[2]
+    assert parts["contact"] > 0.0  # the barrier is in range
+    got = projected()
+    assert abs(got - hess).max() > 0.0
+    assert np.array_equal(got.indptr, expected.indptr) and np.array_equal(got.indices, expected.indices)
+    assert got.data.tobytes() == expected.data.tobytes()
+    assert value == plain[0] and grad.tobytes() == plain[1].tobytes() and hess.data.tobytes() == plain[2].data.tobytes()
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
