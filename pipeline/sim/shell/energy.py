@@ -36,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from pipeline.sim.fem import shape_gradients
+from pipeline.sim.solver import diagonal_positions
 from pipeline.sim.shell import bending
 from pipeline.sim.shell.membrane import deformation_gradient, green_strain, membrane_terms, second_piola
 from pipeline.geometry import vertex_normals
@@ -105,6 +106,18 @@ class ScatterPattern:
         self.positions = (indptr[gdofs][:, :, None] + colprefix[pair] + local_comps[None, None, :]).astype(itype)
         self.indptr, self.indices, self.nnz, self.n_dofs = indptr, indices, nnz, n_dofs
         self.dofs = gdofs
+        self._diagonal = None
+
+    @property
+    def diagonal(self) -> np.ndarray:
+        """(n_dofs,) the data positions of the diagonal entries (every dof is in an element, so each
+        is stored; found on first use)."""
+        if self._diagonal is None:
+            shape = (self.n_dofs, self.n_dofs)
+            self._diagonal = diagonal_positions(sp.csr_matrix((np.zeros(self.nnz), self.indices, self.indptr), shape=shape))
+            if self._diagonal is None:
+                raise ValueError("ScatterPattern: a dof's diagonal entry is not stored")
+        return self._diagonal
 
     def assemble(self, Ke: np.ndarray, extra: tuple | None = None) -> sp.csr_matrix:
         """CSR sum of (m, d, d) element matrices, plus `extra` = (matrices, their data positions) when

@@ -53,7 +53,8 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from pipeline.errors import StageError
-from pipeline.sim.solver import SIMPLICIAL_BELOW, same_pattern, cholmod_available, definite_cholesky
+from pipeline.sim.solver import (SIMPLICIAL_BELOW, cholmod_available, definite_cholesky, diagonal_positions,
+                                 same_pattern)
 
 ARMIJO = 1e-4
 MAX_HALVINGS = 30
@@ -204,7 +205,7 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
         if inertia is not None:
             diag = np.zeros(len(q))
             diag[:nx] = m3 / h**2 + inertia.alpha / h * m3
-            hess = _plus_diagonal(elastic, diag)
+            hess = _plus_diagonal(elastic, diag, energy.pattern().diagonal, copy=False)  # elastic: fresh, ours
             if inertia.beta > 0.0:
                 K = inertia.K_start
                 if np.array_equal(K.indptr, hess.indptr) and np.array_equal(K.indices, hess.indices):
@@ -235,6 +236,7 @@ class FreeBlock:
     def __init__(self, idx: np.ndarray, lower: bool = False):
         self.idx, self.lower = idx, lower
         self._pattern = None
+        self.diagonal = None  # the positions of the block's diagonal in its data (`diagonal_positions`)
 
     def __call__(self, hess: sp.csr_matrix) -> sp.csc_matrix:
         pattern = (hess.indptr, hess.indices)
@@ -248,6 +250,7 @@ class FreeBlock:
             self._take = block.data.astype(np.int64) - 1
             self._indices, self._indptr = block.indices, block.indptr
             self._pattern = (hess.indptr.copy(), hess.indices.copy())
+            self.diagonal = diagonal_positions(block)
         k = len(self.idx)
         return sp.csc_matrix((hess.data[self._take], self._indices, self._indptr), shape=(k, k))
 
@@ -293,7 +296,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             H = free_block(hess)
             t1 = time.perf_counter()
             timing["assembly"] += t1 - t0
-            exact = _exact_step(factorizer, H, g)
+            exact = _exact_step(factorizer, H, g, free_block.diagonal)
             factorizations += 1
             if exact is None:  # the exact Hessian is indefinite here: the projected one (same pass)
                 t2 = time.perf_counter()
@@ -301,7 +304,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
                 H = free_block(projected())
                 t1 = time.perf_counter()
                 timing["assembly"] += t1 - t2
-                step, solve, tries = _projected_step(factorizer, H, g)
+                step, solve, tries = _projected_step(factorizer, H, g, free_block.diagonal)
                 factorizations += tries
             else:
                 step, solve = exact
@@ -376,24 +379,25 @@ def _chord_step(solve, pairs: list, g: np.ndarray) -> np.ndarray:
     return -r
 
 
-def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
+def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray, diagonal: np.ndarray | None = None):
     """(the Newton step −(H + μI)⁻¹ g with the exact Hessian H of the free dofs (μ the proximal
-    shift), the factor's solve), or None when H + μI is not positive definite."""
-    shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
+    shift), the factor's solve), or None when H + μI is not positive definite. diagonal: the
+    positions of H's diagonal in its data (FreeBlock.diagonal) or None."""
+    shift = PROXIMAL * float((H.diagonal() if diagonal is None else H.data[diagonal]).max(initial=0.0))
     try:
-        return factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
+        return factorizer.factor(_plus_diagonal(H, np.full(len(g), shift), diagonal), -g)
     except np.linalg.LinAlgError:
         return None
 
 
-def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
+def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray, diagonal: np.ndarray | None = None):
     """(the step −(H + μI)⁻¹ g with the projected Hessian H (μ the proximal shift, grown 100-fold
     while a factorization meets a non-positive pivot), the factor's solve, the number of
-    factorizations it took)."""
-    shift = PROXIMAL * float(H.diagonal().max(initial=0.0))
+    factorizations it took); diagonal as in `_exact_step`."""
+    shift = PROXIMAL * float((H.diagonal() if diagonal is None else H.data[diagonal]).max(initial=0.0))
     for tries in range(1, 9):
         try:
-            x, solve = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift)), -g)
+            x, solve = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift), diagonal), -g)
             return x, solve, tries
         except np.linalg.LinAlgError:
             shift = max(shift * 100.0, 1e-300)
@@ -401,13 +405,20 @@ def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray):
                      "(a degenerate sheet or extreme loads)")
 
 
-def _plus_diagonal(A: sp.spmatrix, d: np.ndarray) -> sp.spmatrix:
+def _plus_diagonal(A: sp.spmatrix, d: np.ndarray, diagonal: np.ndarray | None = None,
+                   copy: bool = True) -> sp.spmatrix:
     """A + diag(d) with A's stored pattern kept (its diagonal must be stored). scipy's sparse sum
     drops entries that come out exactly 0, so a bending Hessian's pattern flickered by a few entries
     between Newton iterations and CHOLMOD re-analysed every one (37 of 37 at 10k triangles: 6.8 s of
-    a 28 s frame)."""
-    out = A.copy()
-    out.setdiag(out.diagonal() + d)
+    a 28 s frame). diagonal: the positions of A's diagonal entries in A.data (found once per
+    pattern), which makes it one indexed add instead of scipy's copy and setdiag (the same sums:
+    bit for bit; 10–17 ms → about 3 ms at 10k triangles); copy=False adds into A itself."""
+    if diagonal is None:
+        out = A.copy()
+        out.setdiag(out.diagonal() + d)
+        return out
+    out = A.copy() if copy else A
+    out.data[diagonal] += d
     return out
 
 

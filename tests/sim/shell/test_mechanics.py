@@ -367,6 +367,36 @@ def test_newtons_fallback_hessian_equals_the_projected_objective_bit_for_bit():
     assert value == plain[0] and grad.tobytes() == plain[1].tobytes() and hess.data.tobytes() == plain[2].data.tobytes()
 
 
+def test_the_indexed_diagonal_add_equals_scipys_setdiag_bit_for_bit():
+    """`_plus_diagonal` with the diagonal's data positions (`diagonal_positions`, found once per
+    pattern) gives the numbers scipy's copy and setdiag give, in CSR and CSC and on a free block's
+    lower triangle; the positions are those a literal loop over the rows finds, and a matrix with a
+    diagonal entry not stored has none."""
+    import scipy.sparse as sp
+
+    from pipeline.sim.shell.newton import FreeBlock, _plus_diagonal
+    from pipeline.sim.solver import diagonal_positions
+
+    rng = np.random.default_rng(9)
+    n = 30
+    A = sp.random(n, n, density=0.2, random_state=rng, format="csr")
+    A = (A + A.T + sp.identity(n)).tocsr()
+    d = rng.standard_normal(n)
+    block = FreeBlock(np.flatnonzero(rng.random(n) < 0.7), lower=True)
+    for M in (A, A.tocsc(), block(A)):
+        pos = diagonal_positions(M)
+        literal = [M.indptr[i] + list(M.indices[M.indptr[i]:M.indptr[i + 1]]).index(i) for i in range(M.shape[0])]
+        assert pos.tolist() == literal
+        dd = d[:M.shape[0]]
+        got, expected = _plus_diagonal(M, dd, pos), _plus_diagonal(M, dd)
+        assert np.array_equal(got.indices, expected.indices) and got.data.tobytes() == expected.data.tobytes()
+        assert got is not M and not np.shares_memory(got.data, M.data)
+    assert block.diagonal.tolist() == diagonal_positions(block(A)).tolist()
+    B = A.tolil()
+    B[3, 3] = 0.0  # lil drops it: no longer stored
+    assert diagonal_positions(B.tocsr()) is None
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):
