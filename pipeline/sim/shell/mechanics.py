@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import importlib.util
 import time
+import zlib
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -108,6 +109,7 @@ class ShellState:
     sheet_contact: SheetContact | None = None  # with [simulation] contact: the pieces' barrier (ipctk)
     a: np.ndarray | None = None  # (n, 3) m/s², the last implicit Euler substep's acceleration (`_newton_start`)
     a_smooth: bool = False  # whether the substep before the last predicted the last one's motion (`_newton_start`)
+    rebuilds: "Rebuilds | None" = None  # the energies and contacts of recent cut sheets, shared with the trials
 
     @property
     def positions(self) -> np.ndarray:
@@ -175,7 +177,7 @@ def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> 
     return ShellState(mesh=mesh, x=frozen(x), v=frozen(np.zeros((n, 3))), phi=frozen(np.zeros(energy.n_edges)),
                       energy=energy, fixed=ln.fixed, fixed_load=ln.fixed_load, grip=grip,
                       force_nodes=ln.force_nodes, forces=ln.forces, force_load=ln.force_load, cracks=cracks,
-                      factorizer=Factorizer(), sheet_contact=make_sheet_contact(scene, mesh))
+                      factorizer=Factorizer(), sheet_contact=make_sheet_contact(scene, mesh), rebuilds=Rebuilds())
 
 
 def initial_report(state: ShellState) -> StepReport:
@@ -376,10 +378,47 @@ def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellSt
     return q if best is None else best
 
 
+class Rebuilds:
+    """The energies and contact meshes of the last KEPT sheets that breaks cut (`_rebuilt`), shared
+    by a simulation's sheet and its trial breaks. A frame without a break tries the cuts of the
+    frame before (the same nodes and directions on the same rest mesh: the same cut sheet), and an
+    energy and a contact mesh depend only on the cut sheet's rest mesh and anchors, so a kept one is
+    the one that would be built again (at 10k triangles 0.18 s for the energy and its scatter
+    pattern, 0.06 s for the contact mesh, about 50 MB each)."""
+
+    KEPT = 6
+
+    def __init__(self):
+        self._entries = []  # [(key, arrays, energy, contact)], the most recently used last
+        self.hits = 0
+
+    def get(self, scene: Scene, mesh: Mesh, arrays: dict) -> tuple:
+        """(energy, contact or None) of the sheet `mesh` with the anchors in `arrays`."""
+        parts = (mesh.rest, mesh.tris, arrays["fixed"], arrays["fixed_load"], arrays["grip"])
+        key = tuple((a.shape, a.dtype.str, zlib.crc32(np.ascontiguousarray(a).tobytes())) for a in parts)
+        for i, (k, kept, energy, contact) in enumerate(self._entries):
+            if k == key and all(np.array_equal(a, b) for a, b in zip(kept, parts)):
+                self._entries.append(self._entries.pop(i))
+                self.hits += 1
+                if contact is not None:
+                    contact.swept = None  # as built: the first terms run their own broad phase
+                return energy, contact
+        energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
+        contact = make_sheet_contact(scene, mesh)
+        self._entries.append((key, tuple(np.array(a) for a in parts), energy, contact))
+        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
+        return energy, contact
+
+
 def _rebuilt(scene: Scene, state: ShellState, mesh: Mesh, arrays: dict, phi: np.ndarray) -> tuple:
-    """The energy, carried edge dofs and contact of the sheet `mesh` a break made from `state`'s."""
-    energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
-    return energy, energy.carry_edge_dofs(state.energy.topology, phi), make_sheet_contact(scene, mesh)
+    """The energy, carried edge dofs and contact of the sheet `mesh` a break made from `state`'s
+    (kept ones from `state.rebuilds` where the same sheet was cut before)."""
+    if state.rebuilds is not None:
+        energy, contact = state.rebuilds.get(scene, mesh, arrays)
+    else:
+        energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
+        contact = make_sheet_contact(scene, mesh)
+    return energy, energy.carry_edge_dofs(state.energy.topology, phi), contact
 
 
 def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
@@ -477,7 +516,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         new_mesh, arrays = breaking.finish()
         if done:
             new_energy, phi, sheet_contact = _rebuilt(scene, state, new_mesh, arrays, phi)
-            factorizer = Factorizer()  # a new pattern: a new analysis
+            factorizer = Factorizer(factorizer.analyses)  # a new pattern: a new analysis (or a kept one)
         else:
             new_energy, sheet_contact = energy, state.sheet_contact
         new_state = replace(frame_state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]),
@@ -591,7 +630,8 @@ def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose:
     energy, phi, sheet_contact = _rebuilt(scene, state, mesh, arrays, state.phi)
     trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], a=arrays.get("a"), phi=phi, energy=energy,
                     fixed=arrays["fixed"], fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
-                    factorizer=Factorizer(), sheet_contact=sheet_contact)
+                    factorizer=Factorizer(state.factorizer.analyses if state.factorizer else None),
+                    sheet_contact=sheet_contact)
     fr = _frame(scene, trial, k)
     t_inertia = None
     if inertia is not None:

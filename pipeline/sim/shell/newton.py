@@ -46,6 +46,7 @@ factor is a poor model and the iterations multiply (355 against 111 at 10k).
 from __future__ import annotations
 
 import time
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,16 +106,47 @@ class NewtonResult:
     seconds: dict
 
 
-class Factorizer:
-    """Sparse symmetric positive-definite solves that reuse CHOLMOD's symbolic analysis (the fill-
-    reducing ordering) while the matrix pattern stays the same, and Newton's free-block map
-    (`FreeBlock`) while the free dofs stay the same: across Newton iterations, substeps and steps
-    until the topology or the free set changes."""
+class Analyses:
+    """CHOLMOD's symbolic analyses (nested-dissection orderings) of the last KEPT matrix patterns,
+    shared by the Factorizers of one simulation (the sheet's and its trial breaks'). The trial
+    breaks of a frame without a break are the cuts of the frame before (the same nodes and
+    directions on the same rest mesh), so their patterns recur frame after frame, and so does the
+    pattern without contact after contact ends; an analysis depends on the pattern alone, so a kept
+    one is the one CHOLMOD would compute again (0.22–0.32 s at 10k triangles)."""
+
+    KEPT = 8
 
     def __init__(self):
+        self._entries = []  # [(key, indptr, indices, symbolic)], the most recently used last
+        self.hits = 0
+
+    def get(self, A: sp.csc_matrix, mode: str):
+        """The symbolic analysis of A's pattern (A: CSC with sorted indices) in `mode`."""
+        from sksparse.cholmod import analyze
+
+        key = (A.shape[0], mode, zlib.crc32(A.indptr.tobytes()), zlib.crc32(A.indices.tobytes()))
+        for i, (k, indptr, indices, symbolic) in enumerate(self._entries):
+            if k == key and np.array_equal(indptr, A.indptr) and np.array_equal(indices, A.indices):
+                self._entries.append(self._entries.pop(i))
+                self.hits += 1
+                return symbolic
+        symbolic = analyze(A, ordering_method="nesdis", mode=mode)
+        self._entries.append((key, A.indptr.copy(), A.indices.copy(), symbolic))
+        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
+        return symbolic
+
+
+class Factorizer:
+    """Sparse symmetric positive-definite solves that reuse CHOLMOD's symbolic analysis (the fill-
+    reducing ordering) while the matrix pattern stays the same (and any pattern's kept in
+    `analyses`), and Newton's free-block map (`FreeBlock`) while the free dofs stay the same:
+    across Newton iterations, substeps and steps until the topology or the free set changes."""
+
+    def __init__(self, analyses: Analyses | None = None):
         self._pattern = None
         self._symbolic = None
         self._block = None
+        self.analyses = analyses if analyses is not None else Analyses()
 
     def free_block(self, idx: np.ndarray) -> "FreeBlock":
         """The FreeBlock of the free dofs `idx` (the last one while `idx` is the same)."""
@@ -126,14 +158,14 @@ class Factorizer:
         """(x, solve): A⁻¹ b and a function b ↦ A⁻¹ b (A's factor, kept for chord steps) for
         symmetric positive-definite A; raises np.linalg.LinAlgError when A is not positive definite."""
         if cholmod_available():
-            from sksparse.cholmod import CholmodNotPositiveDefiniteError, analyze
+            from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
             A = sp.csc_matrix(A)
             A.sort_indices()
             pattern = (A.indptr, A.indices)
             if not same_pattern(self._pattern, pattern):
                 mode = "simplicial" if A.shape[0] < SIMPLICIAL_BELOW else "supernodal"
-                self._symbolic = analyze(A, ordering_method="nesdis", mode=mode)
+                self._symbolic = self.analyses.get(A, mode)
                 self._pattern = pattern
             try:
                 factor = definite_cholesky(self._symbolic, A)

@@ -397,6 +397,40 @@ def test_the_indexed_diagonal_add_equals_scipys_setdiag_bit_for_bit():
     assert diagonal_positions(B.tocsr()) is None
 
 
+def test_a_kept_analysis_is_the_one_cholmod_computes_again():
+    """newton.Analyses: the same pattern (other values) gives the kept analysis, whose ordering is
+    the one a fresh nested-dissection analysis finds; another pattern gets its own; the least
+    recently used goes once KEPT are kept."""
+    import scipy.sparse as sp
+
+    from pipeline.sim.shell.newton import Analyses
+    from pipeline.sim.solver import cholmod_available
+
+    if not cholmod_available():
+        pytest.skip("scikit-sparse (CHOLMOD) is not installed")
+    from sksparse.cholmod import analyze
+
+    rng = np.random.default_rng(10)
+
+    def spd(n, density):
+        A = sp.random(n, n, density=density, random_state=rng, format="csc")
+        A = (A + A.T + n * sp.identity(n)).tocsc()
+        A.sort_indices()
+        return A
+
+    cache = Analyses()
+    A = spd(60, 0.05)
+    B = A.copy()
+    B.data = B.data * 2.0  # the same pattern
+    first = cache.get(A, "simplicial")
+    assert cache.get(B, "simplicial") is first and cache.hits == 1
+    assert np.array_equal(first.P(), analyze(A, ordering_method="nesdis", mode="simplicial").P())
+    others = [spd(60, 0.08) for _ in range(Analyses.KEPT)]
+    assert all(cache.get(C, "simplicial") is not first for C in others) and cache.hits == 1
+    assert cache.get(A, "simplicial") is not first  # evicted: analysed again
+    assert cache.get(others[-1], "simplicial") is not None and cache.hits == 2
+
+
 # --- 5. cantilever under gravity ------------------------------------------------------------------
 
 def gravity_tip_deflection(resolution: int, L: float = 0.1, b: float = 0.01, g: float = 0.01):

@@ -198,6 +198,30 @@ def test_sparing_the_finalists_relaxation_changes_no_break(monkeypatch):
 
 
 @pytest.mark.slow
+def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
+    """The trial breaks of a frame without a break recur in the next frame, and their analyses,
+    energies and contact meshes are kept (newton.Analyses, mechanics.Rebuilds). The shrunk hand_tear
+    with nothing kept (KEPT = 0) must give the same breaks, positions and triangles at every step, to
+    the byte, and the default run must have reused some."""
+    from pipeline.sim.shell import mechanics as shell
+    from pipeline.sim.shell import newton
+
+    kept = simulated(_small_hand_tear())
+    last = kept[-1].state
+    assert last.rebuilds.hits > 0 and last.factorizer.analyses.hits > 0
+    monkeypatch.setattr(shell.Rebuilds, "KEPT", 0)
+    monkeypatch.setattr(newton.Analyses, "KEPT", 0)
+    fresh = list(simulate(_small_hand_tear()))
+    assert fresh[-1].state.rebuilds.hits == 0 and fresh[-1].state.factorizer.analyses.hits == 0
+    assert len(kept) == len(fresh) and sum(len(s.report.breaks) for s in kept) >= 2
+    for a, b in zip(kept, fresh):
+        assert [(x.node, x.direction.tolist()) for x in a.report.breaks] == \
+               [(x.node, x.direction.tolist()) for x in b.report.breaks], a.index
+        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+
+
+@pytest.mark.slow
 def test_a_torn_sheet_with_contact_stays_valid_and_never_passes_through_itself():
     """Every step of the shrunk hand_tear with contact: finite positions; the rest mesh valid
     (mesh_problems); in current space every triangle's area within 1 % of its rest area (paper
