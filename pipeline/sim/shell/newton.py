@@ -23,8 +23,11 @@ bending stiffness), and Newton then converges only linearly with full steps: on 
 triangles (no contact, 3 frames) the exact Hessian was definite at 289 of 320 iterations and the
 frames took 36+23, 20+19 and 17+12 iterations instead of 50+39, 38+38 and 38+44; on drape at 1k
 triangles its frames 2 and 3 took 41 and 97 instead of 44 and 123. An indefinite exact Hessian costs
-one factorization more (CHOLMOD stops at the first non-positive pivot) and one assembly; the exact
-assembly is no dearer than the projected one (which runs an eigensolver per membrane element).
+one factorization more (CHOLMOD stops at the first non-positive pivot) and the projected Hessian,
+which is built from the exact evaluation's element pass and contact terms (`objective(...,
+fallback=True)`: the Gauss–Newton bending and the clamped membrane from the kinematics, membrane and
+second fundamental form already computed; at 10k triangles about 0.1 s against 0.24 s for a second
+evaluation).
 μ is a proximal shift, 1e-12 of the largest diagonal entry, that vanishes at the solution
 (it moves the iterate, not the minimum) and makes the zero-stiffness modes of a static sheet (a flat
 membrane rotating about the line of two anchors) solvable; it grows 100-fold when a factorization
