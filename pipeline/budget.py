@@ -22,6 +22,15 @@ MIB = 2 ** 20
 # over 2 steps of the default set-up: 5.9 kB/node at 14k nodes, 5.6 kB at 101k, 5.8 kB at 399k
 # (the nested-dissection factor's fill grows slowly with n); 7 kB bounds it up to 10M nodes.
 SIM_BYTES_PER_NODE = 7000
+# Shell mechanics (`[simulation] mechanics = "shell"`): peak RSS of the step loop per node, 10–30x
+# the paper's (21-dof elements with their Hessians, a factor whose bending stencils couple second
+# rings): the drape 69 kB/node at 5.1k nodes, 83 kB at 16k (the factor's fill grows with the sheet);
+# 120 kB leaves room up to the 50k nodes of `make bench`'s largest drape.
+SHELL_BYTES_PER_NODE = 120_000
+# ... plus, with `[material] fracture_energy`, the trial breaks' sheets and the kept cut sheets
+# (pipeline.sim.shell.mechanics.Rebuilds): hand_tear with contact 116 kB/node in all at 1.1k nodes,
+# 209 kB at 4.8k, 200 kB at 9.8k.
+SHELL_TEARING_BYTES_PER_NODE = 150_000
 # Interpreter, numpy, scipy, CHOLMOD and shapely loaded: about 80 MiB (150 MiB with Mitsuba).
 STAGE_BASE_BYTES = 160 * MIB
 # Texture: tracemalloc peak of a texture set per texel of its crack grids (both sides together):
@@ -76,8 +85,13 @@ def sheet_nodes(sheet: Any) -> int:
 
 def simulation_estimate(scene: Any) -> Estimate:
     nodes = sheet_nodes(scene.sheet)
-    return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",),
-                    f"{nodes:,} nodes".replace(",", " "))
+    what = f"{nodes:,} nodes".replace(",", " ")
+    if scene.simulation.mechanics != "shell":
+        return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",), what)
+    per_node, keys = SHELL_BYTES_PER_NODE, ("sheet.resolution", "simulation.mechanics")
+    if scene.material.fracture_energy is not None:
+        per_node, keys = per_node + SHELL_TEARING_BYTES_PER_NODE, keys + ("material.fracture_energy",)
+    return Estimate("simulate", STAGE_BASE_BYTES + per_node * nodes, keys, what)
 
 
 def crack_length_bound(sheet: Any) -> float:

@@ -47,6 +47,48 @@ def test_the_documented_maximum_resolution_fits_the_default_budget():
     assert budget.sheet_nodes(square.sheet) == 1001 ** 2
 
 
+def test_a_shell_sheet_is_estimated_with_the_shells_memory_per_node():
+    """The shell needs 10–30x the paper's memory per node (more with fracture_energy's trial
+    breaks): a drape that the paper's estimate would let through is refused naming the mechanics,
+    a tearing sheet names fracture_energy too, and the largest sheets `make bench` simulates fit."""
+    from pipeline.scene import load_scene
+
+    drape, hand = (load_scene(ROOT / "scenes" / f"{name}.toml") for name in ("drape", "hand_tear"))
+    with pytest.raises(SceneError) as err:
+        drape.replace({"sheet": {"resolution": 360}}, name="big_drape")
+    assert "[sheet].resolution = 360, [simulation].mechanics = 'shell': the simulate stage" in str(err.value)
+    from types import SimpleNamespace
+
+    nodes = budget.sheet_nodes(SimpleNamespace(width=drape.sheet.width, height=drape.sheet.height, resolution=360))
+    assert budget.STAGE_BASE_BYTES + budget.SIM_BYTES_PER_NODE * nodes < budget.budget_bytes()  # the paper's
+    with pytest.raises(SceneError, match=r"\[material\]\.fracture_energy = 10000\.0: the simulate stage"):
+        hand.replace({"sheet": {"resolution": 240}}, name="big_tear")
+    for scene, resolution in ((drape, 266), (hand, 194)):  # bench/__main__.py's largest
+        scene.replace({"sheet": {"resolution": resolution}}, name="bench")
+
+
+@pytest.mark.slow
+def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path):
+    """The peak RSS of `pipeline simulate` in a fresh process (hand_tear at resolution 30 with
+    contact, 3 frames: energy tearing, trial breaks, the kept cut sheets) is below the estimate."""
+    import subprocess
+    import sys
+
+    from pipeline.scene import load_scene
+    from tests.conftest import write_scene
+
+    scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
+        {"simulation": {"steps": 3, "contact": True}}, name="hand_tear_rss")
+    path = write_scene(scene, tmp_path / "hand_tear_rss.toml")
+    code = ("import resource, sys\nfrom pipeline.cli import main\nrc = main(sys.argv[1:])\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\nsys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", code, "simulate", str(path), "--out", str(tmp_path / "out")],
+                         cwd=ROOT, env=cli_env(), check=True, capture_output=True, text=True).stdout
+    peak = int(out.split()[-1]) * 1024  # ru_maxrss: KiB on Linux
+    estimate = budget.simulation_estimate(scene).bytes
+    assert 0.2 * estimate < peak < estimate, (peak, estimate)
+
+
 def test_node_count_estimate_matches_the_mesh():
     from pipeline.sim.mesh import grid_mesh
 
