@@ -80,11 +80,16 @@ def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path):
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
         {"simulation": {"steps": 3, "contact": True}}, name="hand_tear_rss")
     path = write_scene(scene, tmp_path / "hand_tear_rss.toml")
-    code = ("import resource, sys\nfrom pipeline.cli import main\nrc = main(sys.argv[1:])\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\nsys.exit(rc)")
+    # VmHWM, the process's own peak: getrusage's ru_maxrss would carry the forking parent's (pytest's
+    # RSS at the fork, 1.7 GB late in the suite: Linux keeps the larger across exec)
+    code = ("import sys\nfrom pathlib import Path\nfrom pipeline.cli import main\nrc = main(sys.argv[1:])\n"
+            "print([s for s in Path('/proc/self/status').read_text().splitlines() if s.startswith('VmHWM')][0])\n"
+            "sys.exit(rc)")
     out = subprocess.run([sys.executable, "-c", code, "simulate", str(path), "--out", str(tmp_path / "out")],
                          cwd=ROOT, env=cli_env(), check=True, capture_output=True, text=True).stdout
-    peak = int(out.split()[-1]) * 1024  # ru_maxrss: KiB on Linux
+    line = out.strip().splitlines()[-1]
+    assert line.startswith("VmHWM:") and line.endswith("kB"), line
+    peak = int(line.split()[1]) * 1024
     estimate = budget.simulation_estimate(scene).bytes
     assert 0.2 * estimate < peak < estimate, (peak, estimate)
 
