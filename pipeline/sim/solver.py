@@ -98,12 +98,12 @@ def same_pattern(a: tuple | None, b: tuple) -> bool:
     return a is not None and all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b))
 
 
-def diagonal_positions(A: sp.spmatrix) -> np.ndarray | None:
-    """The positions of the diagonal entries of a square CSR or CSC matrix in its data array, (n,),
-    or None unless every diagonal entry is stored exactly once."""
-    n = A.shape[0]
-    major = np.repeat(np.arange(n), np.diff(A.indptr))
-    pos = np.flatnonzero(A.indices == major)
+def diagonal_positions(indptr: np.ndarray, indices: np.ndarray) -> np.ndarray | None:
+    """The positions of the diagonal entries of a square CSR or CSC matrix with this pattern in its
+    data array, (n,), or None unless every diagonal entry is stored exactly once."""
+    n = len(indptr) - 1
+    major = np.repeat(np.arange(n), np.diff(indptr))
+    pos = np.flatnonzero(indices == major)
     if len(pos) != n or not np.array_equal(major[pos], np.arange(n)):
         return None
     return pos

@@ -113,8 +113,7 @@ class ScatterPattern:
         """(n_dofs,) the data positions of the diagonal entries (every dof is in an element, so each
         is stored; found on first use)."""
         if self._diagonal is None:
-            shape = (self.n_dofs, self.n_dofs)
-            self._diagonal = diagonal_positions(sp.csr_matrix((np.zeros(self.nnz), self.indices, self.indptr), shape=shape))
+            self._diagonal = diagonal_positions(self.indptr, self.indices)
             if self._diagonal is None:
                 raise ValueError("ScatterPattern: a dof's diagonal entry is not stored")
         return self._diagonal

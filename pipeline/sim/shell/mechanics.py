@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import importlib.util
 import time
-import zlib
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -48,7 +47,7 @@ from pipeline.sim.remesh import Breaking
 from pipeline.sim.sanity import sheet_problem
 from pipeline.sim.shell.contact import CONTACT_TIME, SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
-from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
+from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
 from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
@@ -378,7 +377,7 @@ def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellSt
     return q if best is None else best
 
 
-class Rebuilds:
+class Rebuilds(ArrayCache):
     """The energies and contact meshes of the last KEPT sheets that breaks cut (`_rebuilt`), shared
     by a simulation's sheet and its trial breaks. A frame without a break tries the cuts of the
     frame before (the same nodes and directions on the same rest mesh: the same cut sheet), and an
@@ -388,36 +387,26 @@ class Rebuilds:
 
     KEPT = 6
 
-    def __init__(self):
-        self._entries = []  # [(key, arrays, energy, contact)], the most recently used last
-        self.hits = 0
-
     def get(self, scene: Scene, mesh: Mesh, arrays: dict) -> tuple:
         """(energy, contact or None) of the sheet `mesh` with the anchors in `arrays`."""
         parts = (mesh.rest, mesh.tris, arrays["fixed"], arrays["fixed_load"], arrays["grip"])
-        key = tuple((a.shape, a.dtype.str, zlib.crc32(np.ascontiguousarray(a).tobytes())) for a in parts)
-        for i, (k, kept, energy, contact) in enumerate(self._entries):
-            if k == key and all(np.array_equal(a, b) for a, b in zip(kept, parts)):
-                self._entries.append(self._entries.pop(i))
-                self.hits += 1
-                if contact is not None:
-                    contact.swept = None  # as built: the first terms run their own broad phase
-                return energy, contact
-        energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
-        contact = make_sheet_contact(scene, mesh)
-        self._entries.append((key, tuple(np.array(a) for a in parts), energy, contact))
-        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
+        energy, contact = self.lookup(parts, lambda: _built(scene, mesh, arrays))
+        if contact is not None:
+            contact.swept = None  # as built: the first terms run their own broad phase
         return energy, contact
+
+
+def _built(scene: Scene, mesh: Mesh, arrays: dict) -> tuple:
+    """(energy, contact or None) of the sheet `mesh` with the anchors in `arrays`, built afresh."""
+    energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
+    return energy, make_sheet_contact(scene, mesh)
 
 
 def _rebuilt(scene: Scene, state: ShellState, mesh: Mesh, arrays: dict, phi: np.ndarray) -> tuple:
     """The energy, carried edge dofs and contact of the sheet `mesh` a break made from `state`'s
     (kept ones from `state.rebuilds` where the same sheet was cut before)."""
-    if state.rebuilds is not None:
-        energy, contact = state.rebuilds.get(scene, mesh, arrays)
-    else:
-        energy = make_energy(scene, mesh, arrays["fixed_load"], arrays["fixed"], arrays["grip"])
-        contact = make_sheet_contact(scene, mesh)
+    energy, contact = (state.rebuilds.get(scene, mesh, arrays) if state.rebuilds is not None
+                       else _built(scene, mesh, arrays))
     return energy, energy.carry_edge_dofs(state.energy.topology, phi), contact
 
 

@@ -51,6 +51,7 @@ from __future__ import annotations
 import time
 import zlib
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
@@ -109,7 +110,32 @@ class NewtonResult:
     seconds: dict
 
 
-class Analyses:
+class ArrayCache:
+    """The values built for the last KEPT keys made of arrays (compared by content; a CRC of each
+    first), the most recently used kept longest; `hits` counts the values handed out again. For
+    what depends on its key alone, so that a kept value is what a fresh build gives."""
+
+    KEPT = 8
+
+    def __init__(self):
+        self._entries = []  # [(key, arrays, value)], the most recently used last
+        self.hits = 0
+
+    def lookup(self, arrays: tuple, build: Callable[[], object], extra: tuple = ()):
+        """The value kept for `arrays` (and the hashable `extra`), else build() kept."""
+        key = extra + tuple((a.shape, a.dtype.str, zlib.crc32(np.ascontiguousarray(a).tobytes())) for a in arrays)
+        for i, (k, kept, value) in enumerate(self._entries):
+            if k == key and all(np.array_equal(a, b) for a, b in zip(kept, arrays)):
+                self._entries.append(self._entries.pop(i))
+                self.hits += 1
+                return value
+        value = build()
+        self._entries.append((key, tuple(np.array(a) for a in arrays), value))
+        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
+        return value
+
+
+class Analyses(ArrayCache):
     """CHOLMOD's symbolic analyses (nested-dissection orderings) of the last KEPT matrix patterns,
     shared by the Factorizers of one simulation (the sheet's and its trial breaks'). The trial
     breaks of a frame without a break are the cuts of the frame before (the same nodes and
@@ -119,24 +145,12 @@ class Analyses:
 
     KEPT = 8
 
-    def __init__(self):
-        self._entries = []  # [(key, indptr, indices, symbolic)], the most recently used last
-        self.hits = 0
-
     def get(self, A: sp.csc_matrix, mode: str):
         """The symbolic analysis of A's pattern (A: CSC with sorted indices) in `mode`."""
         from sksparse.cholmod import analyze
 
-        key = (A.shape[0], mode, zlib.crc32(A.indptr.tobytes()), zlib.crc32(A.indices.tobytes()))
-        for i, (k, indptr, indices, symbolic) in enumerate(self._entries):
-            if k == key and np.array_equal(indptr, A.indptr) and np.array_equal(indices, A.indices):
-                self._entries.append(self._entries.pop(i))
-                self.hits += 1
-                return symbolic
-        symbolic = analyze(A, ordering_method="nesdis", mode=mode)
-        self._entries.append((key, A.indptr.copy(), A.indices.copy(), symbolic))
-        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
-        return symbolic
+        return self.lookup((A.indptr, A.indices), lambda: analyze(A, ordering_method="nesdis", mode=mode),
+                           extra=(mode,))
 
 
 class Factorizer:
@@ -285,7 +299,7 @@ class FreeBlock:
             self._take = block.data.astype(np.int64) - 1
             self._indices, self._indptr = block.indices, block.indptr
             self._pattern = (hess.indptr.copy(), hess.indices.copy())
-            self.diagonal = diagonal_positions(block)
+            self.diagonal = diagonal_positions(block.indptr, block.indices)
         k = len(self.idx)
         return sp.csc_matrix((hess.data[self._take], self._indices, self._indptr), shape=(k, k))
 
@@ -418,7 +432,7 @@ def _exact_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray, diagona
     """(the Newton step −(H + μI)⁻¹ g with the exact Hessian H of the free dofs (μ the proximal
     shift), the factor's solve), or None when H + μI is not positive definite. diagonal: the
     positions of H's diagonal in its data (FreeBlock.diagonal) or None."""
-    shift = PROXIMAL * float((H.diagonal() if diagonal is None else H.data[diagonal]).max(initial=0.0))
+    shift = _proximal_shift(H, diagonal)
     try:
         return factorizer.factor(_plus_diagonal(H, np.full(len(g), shift), diagonal), -g)
     except np.linalg.LinAlgError:
@@ -429,7 +443,7 @@ def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray, dia
     """(the step −(H + μI)⁻¹ g with the projected Hessian H (μ the proximal shift, grown 100-fold
     while a factorization meets a non-positive pivot), the factor's solve, the number of
     factorizations it took); diagonal as in `_exact_step`."""
-    shift = PROXIMAL * float((H.diagonal() if diagonal is None else H.data[diagonal]).max(initial=0.0))
+    shift = _proximal_shift(H, diagonal)
     for tries in range(1, 9):
         try:
             x, solve = factorizer.factor(_plus_diagonal(H, np.full(len(g), shift), diagonal), -g)
@@ -438,6 +452,11 @@ def _projected_step(factorizer: Factorizer, H: sp.csc_matrix, g: np.ndarray, dia
             shift = max(shift * 100.0, 1e-300)
     raise StageError("the shell's Newton system is not positive definite even with a large shift "
                      "(a degenerate sheet or extreme loads)")
+
+
+def _proximal_shift(H: sp.spmatrix, diagonal: np.ndarray | None) -> float:
+    """μ = PROXIMAL × the largest diagonal entry of H (diagonal: its data positions, or None)."""
+    return PROXIMAL * float((H.diagonal() if diagonal is None else H.data[diagonal]).max(initial=0.0))
 
 
 def _plus_diagonal(A: sp.spmatrix, d: np.ndarray, diagonal: np.ndarray | None = None,

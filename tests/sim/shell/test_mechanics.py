@@ -384,17 +384,19 @@ def test_the_indexed_diagonal_add_equals_scipys_setdiag_bit_for_bit():
     d = rng.standard_normal(n)
     block = FreeBlock(np.flatnonzero(rng.random(n) < 0.7), lower=True)
     for M in (A, A.tocsc(), block(A)):
-        pos = diagonal_positions(M)
+        pos = diagonal_positions(M.indptr, M.indices)
         literal = [M.indptr[i] + list(M.indices[M.indptr[i]:M.indptr[i + 1]]).index(i) for i in range(M.shape[0])]
         assert pos.tolist() == literal
         dd = d[:M.shape[0]]
         got, expected = _plus_diagonal(M, dd, pos), _plus_diagonal(M, dd)
         assert np.array_equal(got.indices, expected.indices) and got.data.tobytes() == expected.data.tobytes()
         assert got is not M and not np.shares_memory(got.data, M.data)
-    assert block.diagonal.tolist() == diagonal_positions(block(A)).tolist()
+    got_block = block(A)
+    assert block.diagonal.tolist() == diagonal_positions(got_block.indptr, got_block.indices).tolist()
     B = A.tolil()
     B[3, 3] = 0.0  # lil drops it: no longer stored
-    assert diagonal_positions(B.tocsr()) is None
+    B = B.tocsr()
+    assert diagonal_positions(B.indptr, B.indices) is None
 
 
 def test_a_kept_analysis_is_the_one_cholmod_computes_again():
