@@ -644,7 +644,7 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     result = minimize(energy, trial.q, fr.free, fr.f_total, trial.inertia, sim.newton_tolerance, iterations,
                       float(np.sqrt(2.0 * energy.area.mean())), trial.state.factorizer, trial.terms)
     trial.q, trial.iterations, trial.converged = result.q, trial.iterations + result.iterations, result.converged
-    return objective(energy, result.q, fr.f_total, trial.inertia, 0, trial.terms)[0]
+    return result.value
 
 
 def _relaxed_state(scene: Scene, trial: _Trial) -> ShellState:

@@ -108,6 +108,7 @@ class NewtonResult:
     converged: bool
     factorizations: int
     seconds: dict
+    value: float  # J: Φ at q (the same number objective(..., order=0) gives there)
 
 
 class ArrayCache:
@@ -319,7 +320,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     factorizations = 0
     residual = 0.0
     if not len(idx):
-        return NewtonResult(q, 0, 0.0, True, 0, timing)
+        return NewtonResult(q, 0, 0.0, True, 0, timing, float(objective(energy, q, f, inertia, 0, contacts)[0]))
     free_block = factorizer.free_block(idx)
     kept, pairs, last = None, [], None  # chord steps: the kept factor's solve, (s, y) pairs, the last step's size
     value = grad = None
@@ -384,13 +385,14 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
                 kept = None
                 continue
             # no decrease found: at the floor of round-off; q stays
-            return NewtonResult(q, it, residual, _size(step, is_x, element_size) < tolerance, factorizations, timing)
+            return NewtonResult(q, it, residual, _size(step, is_x, element_size) < tolerance, factorizations, timing,
+                                value)
         timing["line_search"] += time.perf_counter() - t2
-        q_before, q = q, trial
+        q_before, q, value = q, trial, v  # Φ at q: an evaluation of any order gives the same value
         size = _size(step if bounded else alpha * step, is_x, element_size)
         if size < tolerance and (not chord or _chord_error(size, last) < CHORD_ERROR * tolerance):
-            _, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
-            return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing)
+            value, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
+            return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing, value)
         # chord steps while full steps stay small and each shrinks to CHORD_RATIO of the one before
         kept = solve if (alpha == 1.0 and size < CHORD_BELOW * tolerance
                          and not (chord and size > CHORD_RATIO * last)) else None
@@ -402,7 +404,9 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             s_k, y_k = q[idx] - q_before[idx], grad[idx] - g
             if float(s_k @ y_k) > 1e-12 * float(np.linalg.norm(s_k) * np.linalg.norm(y_k)):
                 pairs = (pairs + [(s_k, y_k, 1.0 / float(s_k @ y_k))])[-LBFGS_PAIRS:]
-    return NewtonResult(q, it, residual, False, factorizations, timing)
+    if value is None:  # no iteration ran (max_iterations 0)
+        value = objective(energy, q, f, inertia, 0, contacts)[0]
+    return NewtonResult(q, it, residual, False, factorizations, timing, float(value))
 
 
 def _chord_error(size: float, last: float) -> float:

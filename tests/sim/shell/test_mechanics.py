@@ -682,3 +682,39 @@ def test_a_slit_on_a_jittered_mesh_stops_at_its_end_point():
     points = np.array([mesh.rest_of(g) for g in crack.groups])
     assert np.abs(points[:, 0] - 0.016).max() < h
     assert np.linalg.norm(points[np.argmin(points[:, 1])] - [0.016, 0.05]) < h
+
+
+def test_newtons_result_carries_the_potential_an_evaluation_gives_at_its_result():
+    """NewtonResult.value is Φ at the returned q, the same number objective(..., order=0) gives there
+    (the tear loop takes a trial's potential from it instead of evaluating again): with inertia, both
+    dampings and a ground barrier in range, on a converged solve, one cut short by the iteration
+    limit (1 and 2 factorizing iterations) and one with no free dof."""
+    from pipeline.sim.fem import plane_stress_matrix
+    from pipeline.sim.shell.contact import Ground
+    from pipeline.sim.shell.energy import ShellEnergy
+    from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
+    from tests.sim.shell.cases import mesh_of
+
+    mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, 0.3), 1e-3)
+    rng = np.random.default_rng(21)
+    n = energy.n_vertices
+    x = np.column_stack([mesh.rest, np.zeros(n)])
+    q0 = energy.initial_dofs(x)
+    inertia = Inertia(mass=np.full(n, 1e-4), x_hat=x + [0.0, 0.0, -2e-4], x_start=x, q_start=q0, h=0.01,
+                      alpha=0.5, beta=1e-3, K_start=energy.evaluate(q0, 2, project=True).hess)
+    ground = Ground(height=-2.5e-4, dhat=1e-4, stiffness=np.full(n, 1.0), active=np.ones(n, dtype=bool))
+    f = rng.normal(scale=1e-3, size=3 * n)
+    free = np.ones(len(q0), dtype=bool)
+    free[:2] = False  # vertex 0 held in the plane: the sheet sinks towards the ground
+    free[energy.clamped_edge_dofs] = False  # (none without clamps)
+    start = q0 + np.where(free, rng.normal(scale=2e-5, size=len(q0)), 0.0)
+    seen = set()
+    for iterations in (1, 2, 50):
+        r = minimize(energy, start, free, f, inertia, 1e-9, iterations, 0.005, Factorizer(), (ground,))
+        seen.add(r.converged)
+        assert r.value == objective(energy, r.q, f, inertia, 0, (ground,))[0]
+    assert seen == {False, True}
+    assert objective(energy, r.q, f, inertia, 0, (ground,))[3]["contact"] > 0.0  # the barrier is in range
+    r = minimize(energy, start, np.zeros(len(q0), dtype=bool), f, inertia, 1e-9, 5, 0.005, Factorizer(), (ground,))
+    assert r.iterations == 0 and r.value == objective(energy, start, f, inertia, 0, (ground,))[0]
