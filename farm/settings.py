@@ -8,6 +8,8 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from pipeline.scene import one_partition_name
+
 
 class FarmError(ValueError):
     """A farm run that cannot be set up or did not finish; the message is one line for the user."""
@@ -55,7 +57,7 @@ def check(settings: FarmSettings) -> FarmSettings:
         raise FarmError(f"mem = {settings.mem}: expected MiB ≥ 0 (0: cluster default)")
     if settings.retries < 0:
         raise FarmError(f"retries = {settings.retries}: expected ≥ 0")
-    if any(c.isspace() or c in ",;'\"" for c in settings.partition):
+    if not one_partition_name(settings.partition):
         raise FarmError(f"partition = {settings.partition!r}: expected one partition name")
     return settings
 

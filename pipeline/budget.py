@@ -14,6 +14,8 @@ import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from pipeline.sheetgrid import grid_shape
+
 BUDGET_ENV_VAR = "TEARSHEET_MEMORY_BUDGET"
 DEFAULT_BUDGET_MIB = 8192
 MIB = 2 ** 20
@@ -75,12 +77,9 @@ def budget_bytes(env: Mapping[str, str] | None = None) -> int:
 
 
 def sheet_nodes(sheet: Any) -> int:
-    """Nodes of the initial mesh: (nx + 1)(ny + 1), `resolution` cells along the longer side and
-    cells as square as possible (as pipeline.sim.mesh.grid_shape; a jittered mesh has the same)."""
-    long_, short = max(sheet.width, sheet.height), min(sheet.width, sheet.height)
-    n_long = sheet.resolution
-    n_short = max(1, round(sheet.resolution * short / long_))
-    return (n_long + 1) * (n_short + 1)
+    """Nodes of the initial mesh: (nx + 1)(ny + 1) for its grid shape (a jittered mesh has the same)."""
+    nx, ny = grid_shape(sheet.width, sheet.height, sheet.resolution)
+    return (nx + 1) * (ny + 1)
 
 
 def simulation_estimate(scene: Any) -> Estimate:
@@ -112,8 +111,8 @@ def texture_texels(scene: Any) -> float:
 def texture_estimate(scene: Any) -> Estimate:
     texels = texture_texels(scene)
     nbytes = STAGE_BASE_BYTES + TEXTURE_BYTES_PER_NODE * sheet_nodes(scene.sheet) + TEXTURE_BYTES_PER_TEXEL * texels
-    return Estimate("texture", int(min(nbytes, 2 ** 62)), ("texture.texel_size", "texture.fringe_width"),
-                    f"{texels / 1e6:.3g} Mtexel")
+    keys = ("texture.texel_size", "texture.fringe_width", "sheet.width", "sheet.height")  # crack length ∝ sheet size
+    return Estimate("texture", int(min(nbytes, 2 ** 62)), keys, f"{texels / 1e6:.3g} Mtexel")
 
 
 def render_estimate(scene: Any) -> Estimate:
@@ -136,7 +135,8 @@ def _size(nbytes: float) -> str:
 
 def _value(scene: Any, key: str) -> str:
     section, name = key.split(".")
-    return repr(getattr(getattr(scene, section), name))
+    value = getattr(getattr(scene, section), name)
+    return f'"{value}"' if isinstance(value, str) else repr(value)  # as the scene file writes it
 
 
 def over_budget(scene: Any, env: Mapping[str, str] | None = None) -> str | None:

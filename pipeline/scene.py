@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from pipeline.sheetgrid import sheet_problem
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
@@ -51,6 +53,11 @@ def _positive(v: Any) -> bool:
     return v > 0
 
 
+def one_partition_name(v: str) -> bool:
+    """A SLURM partition name as sbatch takes one: no whitespace, comma (a list), semicolon or quote."""
+    return not any(c.isspace() or c in ",;'\"" for c in v)
+
+
 def _non_negative(v: Any) -> bool:
     return v >= 0
 
@@ -70,7 +77,8 @@ def _rgb_nonneg(v: Any) -> bool:
 SHEET_KEYS = (
     Key("width", "float", 0.297, "m", "sheet size along x (A4 landscape)", _positive, "> 0"),
     Key("height", "float", 0.210, "m", "sheet size along y", _positive, "> 0"),
-    Key("resolution", "int", 24, "cells", "mesh cells along the longer side",
+    Key("resolution", "int", 24, "cells", "mesh cells along the longer side (the memory budget may allow fewer: "
+        "see \"Memory budget\")",
         lambda v: 2 <= v <= 1000, "2 ≤ resolution ≤ 1000"),
     Key("mesh", "str", "grid", "", "\"grid\": square cells with alternating diagonals; "
         "\"jittered\": Delaunay triangulation of jittered grid points (cracks do not follow grid lines)",
@@ -88,7 +96,8 @@ MATERIAL_KEYS = (
         "tensor exceeds τ (paper §3.2.4)", _positive, "τ > 0"),
     Key("model", "str", "cst", "", "\"cst\": linear constant-strain triangles in plane stress; "
         "\"truss\": the paper's model, every triangle edge a bar with k = EA/l (with fibres each bar takes "
-        "the directional modulus E(φ) of its direction)", choices=("cst", "truss")),
+        "the directional modulus E(φ) of its direction); the shell's membrane is always \"cst\" (another value is "
+        "an error there)", choices=("cst", "truss")),
     Key("fibre_angle", "float", 0.0, "deg", "fibre (machine) direction, counter-clockwise from the sheet's x axis",
         lambda v: -360.0 <= v <= 360.0, "-360 ≤ fibre_angle ≤ 360"),
     Key("stiffness_ratio", "float", 1.0, "", "r = E along / E across the fibres (1: isotropic; real paper "
@@ -128,7 +137,8 @@ SIMULATION_KEYS = (
         lambda v: 1 <= v <= 10000, "1 ≤ max_breaks_per_step ≤ 10000"),
     Key("solver", "str", "auto", "", "linear solver for F = K u: \"splu\" (SuperLU, direct), \"cholmod\" "
         "(CHOLMOD via scikit-sparse, direct), \"pcg\" (conjugate gradients warm-started from the previous step, "
-        "preconditioned by the last factorization); \"auto\": cholmod when scikit-sparse is installed, else splu",
+        "preconditioned by the last factorization); \"auto\": cholmod when scikit-sparse is installed, else splu. "
+        "The shell's Newton takes CHOLMOD (SuperLU without scikit-sparse) itself: only \"auto\" there",
         choices=("auto", "splu", "cholmod", "pcg")),
     Key("mechanics", "str", "paper", "", "\"paper\": the paper's 2D linear step applied for good (Sato et al.); "
         "\"shell\": a geometrically nonlinear thin shell in 3D (St. Venant–Kirchhoff membrane, Kirchhoff–Love "
@@ -185,7 +195,8 @@ TEXTURE_KEYS = (
 )
 
 RENDER_KEYS = (
-    Key("width", "int", 640, "px", "image width", lambda v: 1 <= v <= 16384, "1 ≤ width ≤ 16384"),
+    Key("width", "int", 640, "px", "image width (width × height within the memory budget: see \"Memory "
+        "budget\")", lambda v: 1 <= v <= 16384, "1 ≤ width ≤ 16384"),
     Key("height", "int", 480, "px", "image height", lambda v: 1 <= v <= 16384, "1 ≤ height ≤ 16384"),
     Key("spp", "int", 64, "", "samples per pixel", lambda v: 1 <= v <= 65536, "1 ≤ spp ≤ 65536"),
     Key("variant", "str", "auto", "", "Mitsuba variant; \"auto\" tries cuda_ad_rgb, then llvm_ad_rgb, then "
@@ -194,8 +205,10 @@ RENDER_KEYS = (
     Key("fov", "float", 35.0, "deg", "horizontal field of view of the perspective camera",
         lambda v: 1.0 <= v <= 170.0, "1 ≤ fov ≤ 170"),
     Key("camera_position", "vec3", None, "m", "camera position in sheet coordinates (z towards the viewer); "
-        "default: in front of the sheet's centre, far enough to frame it", optional=True),
-    Key("camera_target", "vec3", None, "m", "point the camera looks at; default: the sheet's centre",
+        "default: in front of the sheet's centre, far enough to frame it (shell: to frame the whole shot's 3D "
+        "bounding box, stepped back by its depth too)", optional=True),
+    Key("camera_target", "vec3", None, "m", "point the camera looks at; default: the sheet's centre (shell: the "
+        "centre of the whole shot's 3D bounding box)",
         optional=True),
     Key("key_light", "float", 8.0, "W/(m²·sr)", "radiance of the area light in front of the sheet",
         _non_negative, "≥ 0"),
@@ -205,7 +218,8 @@ RENDER_KEYS = (
         _rgb_unit, "each channel in [0, 1]"),
     Key("transmittance", "vec3", (0.21, 0.19, 0.16), "", "diffuse transmittance T of the paper, linear RGB "
         "(R + T ≤ 1 per channel)", _rgb_unit, "each channel in [0, 1]"),
-    Key("background", "vec3", (0.18, 0.18, 0.18), "", "radiance of the environment seen behind the sheet, linear RGB",
+    Key("background", "vec3", (0.18, 0.18, 0.18), "W/(m²·sr)", "radiance of the environment seen behind the sheet, "
+        "linear RGB",
         _rgb_nonneg, "each channel ≥ 0"),
     Key("sampler", "str", "ldsampler", "", "\"ldsampler\": low-discrepancy (0,2)-sequence, spp rounded up to a "
         "power of 4 (the log says so); \"multijitter\": correlated multi-jittered; \"independent\": "
@@ -220,7 +234,8 @@ RENDER_KEYS = (
 )
 
 FARM_KEYS = (
-    Key("partition", "str", "", "", "SLURM partition of the farm's jobs (\"\": the cluster's default)"),
+    Key("partition", "str", "", "", "SLURM partition of the farm's jobs (\"\": the cluster's default)",
+        one_partition_name, "one partition name (no spaces, commas, semicolons or quotes)"),
     Key("time_limit", "int", 0, "min", "wall-clock limit per task (0: the partition's or queue's limit)",
         _non_negative, "≥ 0"),
     Key("cpus_per_task", "int", 1, "cores", "CPU cores per task; also the render's thread count",
@@ -473,7 +488,7 @@ def _coerce(path: str, keypath: str, key: Key, value: Any) -> Any:
         n = 2 if key.kind == "vec2" else 3
         if (not isinstance(value, list) or len(value) != n
                 or not all(_is_number(x) for x in value)):
-            raise bad(f"a list of {n} numbers")
+            raise bad(f"a list of {n} numbers" + (f" ({key.unit})" if key.unit else ""))
         value = tuple(float(x) for x in value)
     if key.check is not None and not key.check(value):
         raise bad(key.expected)
@@ -650,9 +665,22 @@ def _parse_cuts(path: str, value: Any, sheet: Any) -> tuple[Cut, ...]:
     return tuple(cuts)
 
 
+# Paper keys the shell does not read, and the one value it accepts for each (what it does itself).
+SHELL_FIXED = {
+    ("material", "model"): ("cst", "the shell's membrane is the constant-strain triangle"),
+    ("simulation", "solver"): ("auto", "the shell's Newton takes CHOLMOD (SuperLU without scikit-sparse)"),
+}
+
+
 def _check_mechanics(path: str, doc: dict, shell: bool) -> None:
-    """Refuse shell-only keys in a paper scene (nothing is silently ignored)."""
+    """Refuse shell-only keys in a paper scene, and in a shell scene a paper key set to a value the
+    shell would ignore (SHELL_FIXED): nothing is silently ignored."""
     if shell:
+        for (section, name), (value, why) in SHELL_FIXED.items():
+            table = doc.get(section)
+            if isinstance(table, dict) and name in table and table[name] != value:
+                raise SceneError(f"{path}: [{section}].{name} = {_fmt(table[name])}: {why}; with [simulation] "
+                                 f"mechanics = \"shell\" only {_fmt(value)} (or remove the key)")
         return
     for section, keys in SECTIONS.items():
         table = doc.get(section)
@@ -694,6 +722,10 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
              for name_ in SECTIONS}
     if cuts_value is not None:
         parts["sheet"] = dataclasses.replace(parts["sheet"], cuts=_parse_cuts(path, cuts_value, parts["sheet"]))
+    sh = parts["sheet"]
+    problem = sheet_problem(sh.width, sh.height, sh.resolution)
+    if problem is not None:
+        raise SceneError(f"{path}: [sheet].width = {_fmt(sh.width)}, [sheet].height = {_fmt(sh.height)}: {problem}")
     shell = parts["simulation"].mechanics == "shell"
     _check_mechanics(path, doc, shell)
     if "loads" not in doc and not shell:
@@ -702,8 +734,9 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
     r = parts["render"]
     for c in range(3):
         if r.reflectance[c] + r.transmittance[c] > 1.0:
-            raise SceneError(f"{path}: [render].transmittance = {_fmt(list(r.transmittance))}, expected "
-                             f"reflectance + transmittance ≤ 1 per channel (channel {c} sums to "
+            raise SceneError(f"{path}: [render].reflectance = {_fmt(list(r.reflectance))}, "
+                             f"[render].transmittance = {_fmt(list(r.transmittance))}, expected reflectance + "
+                             f"transmittance ≤ 1 per channel (channel {c} sums to "
                              f"{r.reflectance[c] + r.transmittance[c]:g})")
     _check_camera(path, parts["sheet"], r)
     digests = tuple((stage, content_digest(doc, sections)) for stage, sections in STAGE_SECTIONS.items())
@@ -785,25 +818,27 @@ def key_table_markdown() -> str:
                 "to the nearest node (the snap distance is printed). Must be on the sheet. |")
     rows.append("| `[[loads.fixed]] radius`, `[[loads.force]] radius`, `[[loads.grip]] radius` | float | `0.0` | m | "
                 "the load acts on every node within `radius` of `at` (a force split by nodal area), not just the "
-                "nearest; a point load is singular, so mesh-independent results need a radius. Allowed: ≥ 0. |")
+                "nearest; a point load is singular, so mesh-independent results need a radius. Not with `box`. "
+                "Allowed: ≥ 0. |")
     rows.append("| `[[loads.fixed]] box`, `[[loads.force]] box`, `[[loads.grip]] box` | [[xmin, ymin], [xmax, ymax]] "
                 "| (none) | m | instead of `at`: every node in this rest-space rectangle or on its border (a clamp, a "
                 "hand); a force is split by nodal area. A box holding no node is an error. |")
     rows.append("| `[[loads.force]] at`, `force` | vec2, vec2 or vec3 | (none) | m, N | a force applied every "
                 "step at the node nearest `at`; not on a fixed node or grip. A z component needs the shell. |")
-    rows.append("| `[[loads.force]] keys` | list of [t, scale] | (scale 1) | step, | load curve: the force "
+    rows.append("| `[[loads.force]] keys` | list of [t, scale] | (scale 1) | step, 1 | load curve: the force "
                 "times scale(t) at step t, linear between keys (t increasing), clamped outside them. |")
     rows.append("| `[[loads.grip]] at`, `displacement` | vec2, vec2 or vec3 | (none) | m, m per step | a moving grip: "
                 "the node nearest `at` is displaced by `displacement` every step (prescribed, not a force). A z "
                 "component needs the shell. |")
-    rows.append("| `[[loads.grip]] keys` | list of [t, scale] | (scale 1) | step, | load curve of the grip's "
-                "displacement, as for forces. |")
-    rows.append("| `[[loads.grip]] path` | list of [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] | (none) | step, m, "
-                "deg | instead of `displacement`: the grip's offset from its rest position at step t, linear in "
-                "between, clamped outside (t increasing); in the shell the offset is reached linearly over each "
-                "step's substeps. Shell only: rx, ry, rz turn the grip by that rotation vector (degrees, world "
-                "axes, interpolated component-wise) about its centre (its box's centre or `at`) before the "
-                "offset; a turning grip holds its nodes, not the director at its border. |")
+    rows.append("| `[[loads.grip]] keys` | list of [t, scale] | (scale 1) | step, 1 | load curve of the grip's "
+                "displacement, as for forces; not with `path`. |")
+    rows.append("| `[[loads.grip]] path` | list of [t, dx, dy], [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] "
+                "| (none) | step, m, deg | instead of `displacement`: the grip's offset from its rest position at "
+                "step t, linear in between, clamped outside (t increasing; a missing dz is 0); in the shell the "
+                "offset is reached linearly over each step's substeps. Shell only: rx, ry, rz turn the grip by "
+                "that rotation vector (degrees, world axes, interpolated component-wise) about its centre (its "
+                "box's centre or `at`) before the offset; a turning grip holds its nodes, not the director at its "
+                "border. |")
     rows.append("| `[[loads.grip]] stiffness` | float | (rigid) | N/m | shell only: the grip's nodes are not "
                 "prescribed but pulled towards their targets by springs of this total stiffness, split by nodal "
                 "area (a compliant hand, a testing machine's load train; README \"Tearing energy\"); its reaction "

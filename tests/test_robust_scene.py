@@ -56,7 +56,7 @@ def test_a_shell_sheet_is_estimated_with_the_shells_memory_per_node():
     drape, hand = (load_scene(ROOT / "scenes" / f"{name}.toml") for name in ("drape", "hand_tear"))
     with pytest.raises(SceneError) as err:
         drape.replace({"sheet": {"resolution": 360}}, name="big_drape")
-    assert "[sheet].resolution = 360, [simulation].mechanics = 'shell': the simulate stage" in str(err.value)
+    assert "[sheet].resolution = 360, [simulation].mechanics = \"shell\": the simulate stage" in str(err.value)
     from types import SimpleNamespace
 
     nodes = budget.sheet_nodes(SimpleNamespace(width=drape.sheet.width, height=drape.sheet.height, resolution=360))
@@ -115,6 +115,15 @@ def test_the_budget_is_raised_and_lowered_by_the_environment_variable(monkeypatc
     monkeypatch.setenv(budget.BUDGET_ENV_VAR, "lots")
     with pytest.raises(SceneError, match=r"TEARSHEET_MEMORY_BUDGET='lots', expected a memory budget in MiB"):
         scene_with("default")
+
+
+def test_a_texture_over_budget_names_the_sheet_size_that_drives_it():
+    """The texture estimate grows with the crack length a sheet can hold: a 100 m wide sheet at the
+    default texel size is refused naming [sheet].width and height beside the texture's keys."""
+    with pytest.raises(SceneError, match=r"\[texture\]\.fringe_width = 0\.002, \[sheet\]\.width = 100\.0, "
+                       r"\[sheet\]\.height = 0\.21: the texture stage"):
+        scene_with("default", sheet={"width": 100.0}, loads={"fixed": [{"at": [0.0, 0.21]}, {"at": [100.0, 0.21]}],
+                                                            "force": [{"at": [50.0, 0.0], "force": [1.0, 0.0]}]})
 
 
 def test_every_shipped_scene_fits_the_default_budget():

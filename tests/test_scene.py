@@ -29,6 +29,9 @@ def test_default_scene_loads_with_defaults_filled_in():
     (("steps = 3", "steps = 2.5"), "[simulation].steps", "an integer"),
     (("at = [0.05, 0.0]", "at = [0.5, 0.0]"), "[[loads.fixed]][1].at", "a point on the sheet"),
     (("force = [10.0, 0.0]", "force = [10.0]"), "[[loads.force]][2].force", "a list of 2 or 3 numbers"),
+    (("[material]", "[render]\ncamera_target = [0.1, 0.1]\n\n[material]"), "[render].camera_target",
+     "a list of 3 numbers (m)"),
+    (("[material]", "[farm]\npartition = \"a,b\"\n\n[material]"), "[farm].partition", "one partition name"),
 ])
 def test_bad_value_names_file_key_and_expectation(edit, key, expected):
     text = MINIMAL_SCENE.replace(*edit, 1)  # bad TOML on purpose: the parser's own messages
@@ -55,7 +58,8 @@ def test_too_few_fixed_points_is_an_error():
 
 def test_reflectance_plus_transmittance_above_one_is_an_error():
     text = MINIMAL_SCENE + "\n[render]\nreflectance = [0.9, 0.9, 0.9]\ntransmittance = [0.2, 0.05, 0.05]\n"
-    with pytest.raises(SceneError, match=r"\[render\].transmittance.*reflectance \+ transmittance ≤ 1"):
+    with pytest.raises(SceneError, match=r"\[render\]\.reflectance = \[0.9, 0.9, 0.9\], \[render\]\.transmittance = "
+                       r"\[0.2, 0.05, 0.05\], expected reflectance \+ transmittance ≤ 1"):
         parse_scene_text(text, "s.toml")
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
+from pipeline.sheetgrid import grid_shape
 from pipeline.sim.rows import Rows, frozen  # noqa: F401 (frozen: hand a fresh array to a Mesh read-only)
 from pipeline.tolerances import TOL
 
@@ -180,13 +181,6 @@ def make_mesh(points: np.ndarray, tris: np.ndarray) -> Mesh:
     area = signed_areas(points, tris)
     tris = np.where((area < 0)[:, None], tris[:, [0, 2, 1]], tris)
     return Mesh(rest=points.copy(), pos=points.copy(), tris=tris, origin=np.arange(len(points), dtype=np.int64))
-
-
-def grid_shape(width: float, height: float, resolution: int) -> tuple[int, int]:
-    """Cells (nx, ny) for `resolution` cells along the longer side, cells as square as possible."""
-    if width >= height:
-        return resolution, max(1, round(resolution * height / width))
-    return max(1, round(resolution * width / height)), resolution
 
 
 def _grid_points(width: float, height: float, nx: int, ny: int) -> np.ndarray:

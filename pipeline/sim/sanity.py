@@ -15,10 +15,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.sim.mesh import grid_shape
 from pipeline.tolerances import TOL
 
-if TYPE_CHECKING:  # the scene parser may call sheet_problem: no import of it at run time
+if TYPE_CHECKING:
     from pipeline.scene import Scene
 
 RUNAWAY_ADVICE = ("the paper's linear update under a constant load runs away once the sheet is weak: "
@@ -29,22 +28,6 @@ RUNAWAY_ADVICE = ("the paper's linear update under a constant load runs away onc
 def sheet_diagonal(scene: Scene) -> float:
     """The diagonal of the sheet's rest rectangle (m), the unit of the runaway bounds."""
     return float(np.hypot(scene.sheet.width, scene.sheet.height))
-
-
-def sheet_problem(width: float, height: float, resolution: int) -> str | None:
-    """What makes a sheet of `width` × `height` m at `resolution` cells impossible to simulate in
-    float64, knowable before any step (None if nothing): a cell area (m²) that underflows to zero or
-    overflows, or whose inverse does (the shape gradients divide by it). For the scene parser:
-    `[sheet]` is rejected with this message."""
-    nx, ny = grid_shape(width, height, resolution)
-    with np.errstate(all="ignore"):
-        cell = 0.5 * (np.float64(width) / nx) * (np.float64(height) / ny)
-        inverse = 1.0 / cell if cell > 0.0 else np.inf
-    if not (np.isfinite(cell) and cell > 0.0 and np.isfinite(inverse) and inverse > 0.0):
-        return (f"a {width:.3g} m × {height:.3g} m sheet at resolution {resolution} has triangles of "
-                f"{cell:.3g} m², which float64 cannot compute with; expected a sheet size within about "
-                "1e-150 … 1e150 m")
-    return None
 
 
 def _min_area(scene: Scene, n_tris: int) -> float:

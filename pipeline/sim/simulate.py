@@ -42,7 +42,8 @@ from pipeline.sim.loads import curve_scales, grip_increment
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
 from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, signed_areas
 from pipeline.sim.remesh import Breaking
-from pipeline.sim.sanity import motion_problem, sheet_problem
+from pipeline.sheetgrid import sheet_problem
+from pipeline.sim.sanity import motion_problem
 from pipeline.sim.sanity import published_problem as sanity_published_problem
 from pipeline.scene import Scene
 from pipeline.sim.solver import SolverCache, solve_elements
@@ -117,7 +118,7 @@ def initial_mesh(scene: Scene) -> Mesh:
 
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> State:
     """Mesh (with the scene's pre-cut slits) and snapped loads; raises SceneError for a sheet float64
-    cannot mesh (sanity.sheet_problem) and for loads that cannot be applied."""
+    cannot mesh (pipeline.sheetgrid.sheet_problem) and for loads that cannot be applied."""
     problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
     if problem:
         raise scene.error("[sheet]", problem)

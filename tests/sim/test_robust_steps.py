@@ -13,7 +13,8 @@ from pipeline.sim import remesh
 from pipeline.sim.fem import stiffness_matrix
 from pipeline.io.ply import read_ply
 from pipeline.sim.mesh import grid_mesh, mesh_problems, signed_areas
-from pipeline.sim.sanity import motion_problem, published_problem, sheet_problem
+from pipeline.sheetgrid import sheet_problem
+from pipeline.sim.sanity import motion_problem, published_problem
 from pipeline.sim.solver import factorize
 from pipeline.sim.stage import simulate
 from pipeline.tolerances import TOL
@@ -97,14 +98,36 @@ def test_factorize_raises_stage_error_for_a_singular_matrix():
 
 @pytest.mark.parametrize("size", [1e-200, 1e200])
 def test_sheets_float64_cannot_mesh_are_scene_errors(size):
+    """Refused when the scene is parsed, naming [sheet].width and height (before: only at simulate)."""
     assert sheet_problem(size, size, 24) is not None
     assert sheet_problem(0.297, 0.21, 24) is None
-    scene = scene_with("default", sheet={"width": size, "height": size}, texture={"texel_size": size / 100,
-                       "fringe_width": size / 10, "noise_scale": size / 10},
-                       loads={"fixed": [{"at": [0.0, 0.0]}, {"at": [size, 0.0]}],
-                              "force": [{"at": [0.0, size], "force": [1.0, 0.0]}]})
-    with pytest.raises(SceneError, match=r"\[sheet\].*float64"):
-        next(simulate(scene))
+    with pytest.raises(SceneError, match=r"\[sheet\]\.width = .*, \[sheet\]\.height = .*float64"):
+        scene_with("default", sheet={"width": size, "height": size}, texture={"texel_size": size / 100,
+                   "fringe_width": size / 10, "noise_scale": size / 10},
+                   loads={"fixed": [{"at": [0.0, 0.0]}, {"at": [size, 0.0]}],
+                          "force": [{"at": [0.0, size], "force": [1.0, 0.0]}]})
+
+
+def test_the_sheet_size_check_is_numpys_float64_arithmetic():
+    """sheet_problem (pure Python, for the scene parser) against the same cell area computed in
+    numpy float64 with its overflow and underflow, over sizes from 1e-320 to 1e308 and shapes from
+    1:1 to 1:1e6: the same verdict everywhere."""
+    from pipeline.sheetgrid import grid_shape
+
+    rng = np.random.default_rng(5)
+    verdicts = set()
+    for exponent in np.linspace(-320.0, 308.0, 400):
+        for aspect in (1.0, 0.7, 1e-3, 1e-6):
+            width = min(10.0 ** float(exponent) * float(rng.uniform(1.0, 9.0)), 1.7e308)
+            height, resolution = width * aspect, int(rng.integers(1, 5000))
+            nx, ny = grid_shape(width, height, resolution)
+            with np.errstate(all="ignore"):
+                cell = 0.5 * (np.float64(width) / nx) * (np.float64(height) / ny)
+                inverse = 1.0 / cell if cell > 0.0 else np.inf
+            bad = not (np.isfinite(cell) and cell > 0.0 and np.isfinite(inverse) and inverse > 0.0)
+            assert (sheet_problem(width, height, resolution) is not None) == bad, (width, height, resolution)
+            verdicts.add(bad)
+    assert verdicts == {False, True}
 
 
 # --- 4. runaway sheets ---------------------------------------------------------------------------------

@@ -44,7 +44,7 @@ from pipeline.sim.loads import curve_scales, grip_centre, grip_offsets, grip_rot
 from pipeline.sim.material import fibre_direction, orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
-from pipeline.sim.sanity import sheet_problem
+from pipeline.sheetgrid import sheet_problem
 from pipeline.sim.shell.contact import CONTACT_TIME, SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective

@@ -614,10 +614,14 @@ BASE_PAPER = parse_scene({"sheet": {"width": 0.1, "height": 0.05, "resolution": 
      "[[loads.grip]][1].path = [[2, 0.0, 0.0, 0.01], [1, 0.0, 0.0, 0.0]], expected"),
     ("shell", {"sheet": {"cuts": [{"points": [[0.05, 0.0]]}]}},
      "[[sheet.cuts]][1].points = [[0.05, 0.0]], expected a list of at least 2"),
+    ("shell", {"material": {"model": "truss"}}, '[material].model = "truss": the shell\'s membrane is the '
+     'constant-strain triangle; with [simulation] mechanics = "shell" only "cst"'),
+    ("shell", {"simulation": {"solver": "pcg"}}, '[simulation].solver = "pcg": the shell\'s Newton takes CHOLMOD'),
 ], ids=["shell-key-in-paper", "density-in-paper", "empty-box", "z-force-in-paper", "path-t-decreasing",
-        "cut-one-point"])
+        "cut-one-point", "truss-in-shell", "solver-in-shell"])
 def test_scene_errors_name_the_key(mechanics, changes, expected):
-    """One line naming the key; a box is checked against the mesh, before step 0 (the rest when parsed)."""
+    """One line naming the key; a box is checked against the mesh, before step 0 (the rest when parsed).
+    A paper key the shell would ignore is refused unless it has the value the shell uses itself."""
     base = BASE_SHELL if mechanics == "shell" else BASE_PAPER
     with pytest.raises(SceneError) as info:
         next(simulate(scene_with(base, changes)))
@@ -626,6 +630,13 @@ def test_scene_errors_name_the_key(mechanics, changes, expected):
     assert "\n" not in message
     if "path" in expected:
         assert "increasing" in message, message
+
+
+def test_a_shell_scene_takes_the_paper_keys_at_the_values_it_uses():
+    """[material] model = "cst" and [simulation] solver = "auto" (what the shell does itself) load in a
+    shell scene; the other values are refused (test_scene_errors_name_the_key)."""
+    scene = scene_with(BASE_SHELL, {"material": {"model": "cst"}, "simulation": {"solver": "auto"}})
+    assert scene.material.model == "cst" and scene.simulation.solver == "auto"
 
 
 # --- anchors tearing out (issue 14) ----------------------------------------------------------------
