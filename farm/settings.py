@@ -8,7 +8,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from pipeline.scene import one_partition_name
+from pipeline.scene import FARM_KEYS
 
 
 class FarmError(ValueError):
@@ -48,17 +48,13 @@ def parse_mem(text: str | int) -> int:
 
 
 def check(settings: FarmSettings) -> FarmSettings:
-    """`settings` when every value is in range, else FarmError naming the key."""
-    if settings.time_limit < 0:
-        raise FarmError(f"time_limit = {settings.time_limit}: expected minutes ≥ 0 (0: no limit)")
-    if settings.cpus_per_task < 1:
-        raise FarmError(f"cpus_per_task = {settings.cpus_per_task}: expected ≥ 1")
-    if settings.mem < 0:
-        raise FarmError(f"mem = {settings.mem}: expected MiB ≥ 0 (0: cluster default)")
-    if settings.retries < 0:
-        raise FarmError(f"retries = {settings.retries}: expected ≥ 0")
-    if not one_partition_name(settings.partition):
-        raise FarmError(f"partition = {settings.partition!r}: expected one partition name")
+    """`settings` when every value is in range, else FarmError naming the key: the ranges of the
+    scene's `[farm]` keys (pipeline.scene.FARM_KEYS), so a flag takes what the scene file takes."""
+    for key in FARM_KEYS:
+        value = getattr(settings, key.name)
+        if key.check is not None and not key.check(value):
+            unit = f" ({key.unit})" if key.unit else ""
+            raise FarmError(f"{key.name} = {value!r}: expected {key.expected}{unit}")
     return settings
 
 

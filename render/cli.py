@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("frame", help="render one step to OUT/frames/frame_NNNN.exr")
     s.add_argument("scene", help="scene TOML file")
-    s.add_argument("--step", type=int, required=True, help="step number N (reads sim/ and tex/step_NNNN/)")
+    s.add_argument("--step", type=int, required=True, help="step number N (reads tex/step_NNNN/)")
     s.add_argument("--out", type=Path, help="build folder (default build/<scene name>)")
     s.add_argument("--preview", action="store_true", help="low quality: quarter size, at most 4 spp")
     s.add_argument("--threads", type=int, default=None,

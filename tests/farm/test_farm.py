@@ -42,8 +42,10 @@ def test_settings_read_the_scene_farm_section_and_cli_flags_win():
 
 
 @pytest.mark.parametrize("bad", [{"cpus_per_task": 0}, {"retries": -1}, {"time_limit": -5},
-                                 {"mem": "lots"}, {"partition": "a b"}])
+                                 {"mem": "lots"}, {"partition": "a b"}, {"retries": 50},
+                                 {"cpus_per_task": 9999}])
 def test_settings_out_of_range_are_errors_naming_the_key(bad):
+    """The flags take the ranges the scene's [farm] keys take (retries ≤ 10, cpus_per_task ≤ 4096)."""
     with pytest.raises(FarmError, match=next(iter(bad))):
         settings.resolve(SimpleNamespace(), **bad)
 
