@@ -135,8 +135,9 @@ def _size(nbytes: float) -> str:
 
 def _value(scene: Any, key: str) -> str:
     section, name = key.split(".")
-    value = getattr(getattr(scene, section), name)
-    return f'"{value}"' if isinstance(value, str) else repr(value)  # as the scene file writes it
+    from pipeline.scene import toml_value  # here: the scene parser calls this module while it loads
+
+    return toml_value(getattr(getattr(scene, section), name))  # as the scene file writes it
 
 
 def over_budget(scene: Any, env: Mapping[str, str] | None = None) -> str | None:

@@ -400,12 +400,12 @@ class Scene:
             if section == "loads":
                 for kind, entries in table.items():
                     for entry in entries:
-                        lines += ["", f"[[loads.{kind}]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
+                        lines += ["", f"[[loads.{kind}]]"] + [f"{k} = {toml_value(v)}" for k, v in entry.items()]
             else:
                 plain = {k: v for k, v in table.items() if not (section == "sheet" and k == "cuts")}
-                lines += ["", f"[{section}]"] + [f"{k} = {_toml_value(v)}" for k, v in plain.items()]
+                lines += ["", f"[{section}]"] + [f"{k} = {toml_value(v)}" for k, v in plain.items()]
                 for entry in table.get("cuts", []) if section == "sheet" else []:
-                    lines += ["", "[[sheet.cuts]]"] + [f"{k} = {_toml_value(v)}" for k, v in entry.items()]
+                    lines += ["", "[[sheet.cuts]]"] + [f"{k} = {toml_value(v)}" for k, v in entry.items()]
         return "\n".join(lines).lstrip() + "\n"
 
     def write(self, path: str | Path) -> Path:
@@ -425,7 +425,7 @@ def _toml_shaped(value: Any) -> Any:
     return value
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
     """A TOML literal for a parsed scene value (bool, int, float, string or list of them)."""
     if isinstance(value, bool):
         return "true" if value else "false"
@@ -434,7 +434,7 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, str):
         return json.dumps(value, ensure_ascii=False)  # a TOML basic string
     if isinstance(value, list):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     raise SceneError(f"no TOML form for {value!r}")
 
 

@@ -3,6 +3,8 @@ scene parser, the memory budget and the mesher share it): its grid shape, and wh
 compute with its triangles."""
 from __future__ import annotations
 
+import math
+
 
 def grid_shape(width: float, height: float, resolution: int) -> tuple[int, int]:
     """Cells (nx, ny) for `resolution` cells along the longer side, cells as square as possible."""
@@ -26,9 +28,7 @@ def sheet_problem(width: float, height: float, resolution: int) -> str | None:
     gives inf and underflow 0 as numpy's does."""
     nx, ny = grid_shape(width, height, resolution)
     cell = 0.5 * (float(width) / nx) * (float(height) / ny)
-    inverse = 1.0 / cell if cell > 0.0 else float("inf")
-    finite = cell == cell and abs(cell) != float("inf") and abs(inverse) != float("inf")
-    if not (finite and cell > 0.0 and inverse > 0.0):
+    if not (math.isfinite(cell) and cell > 0.0 and math.isfinite(1.0 / cell)):
         return (f"a {width:.3g} m × {height:.3g} m sheet at resolution {resolution} has triangles of "
                 f"{cell:.3g} m², which float64 cannot compute with; expected a sheet size within about "
                 "1e-150 … 1e150 m")

@@ -42,7 +42,6 @@ from pipeline.sim.loads import curve_scales, grip_increment
 from pipeline.sim.material import fibre_direction, orthotropic_law, toughness_pair
 from pipeline.sim.mesh import Mesh, components, frozen, grid_mesh, jittered_mesh, signed_areas
 from pipeline.sim.remesh import Breaking
-from pipeline.sheetgrid import sheet_problem
 from pipeline.sim.sanity import motion_problem
 from pipeline.sim.sanity import published_problem as sanity_published_problem
 from pipeline.scene import Scene
@@ -117,11 +116,9 @@ def initial_mesh(scene: Scene) -> Mesh:
 
 
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> State:
-    """Mesh (with the scene's pre-cut slits) and snapped loads; raises SceneError for a sheet float64
-    cannot mesh (pipeline.sheetgrid.sheet_problem) and for loads that cannot be applied."""
-    problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
-    if problem:
-        raise scene.error("[sheet]", problem)
+    """Mesh (with the scene's pre-cut slits) and snapped loads; raises SceneError for loads that cannot
+    be applied (a sheet float64 cannot mesh is refused when the scene is parsed:
+    pipeline.sheetgrid.sheet_problem)."""
     mesh, cracks = cut_sheet(scene, initial_mesh(scene))
     ln = resolve_loads(scene, mesh, log, min_anchors=2)
     return State(mesh=mesh, fixed=ln.fixed, force_nodes=ln.force_nodes, forces=np.ascontiguousarray(ln.forces[:, :2]),

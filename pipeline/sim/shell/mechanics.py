@@ -44,7 +44,6 @@ from pipeline.sim.loads import curve_scales, grip_centre, grip_offsets, grip_rot
 from pipeline.sim.material import fibre_direction, orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
-from pipeline.sheetgrid import sheet_problem
 from pipeline.sim.shell.contact import CONTACT_TIME, SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective
@@ -164,9 +163,6 @@ def make_sheet_contact(scene: Scene, mesh: Mesh) -> SheetContact | None:
 def initial_state(scene: Scene, log: Callable[[str], None] = lambda s: None) -> ShellState:
     """The flat, resting sheet at z = 0 with its pre-cut slits and snapped loads (SceneError for loads
     that cannot be applied; a shell needs no anchor)."""
-    problem = sheet_problem(scene.sheet.width, scene.sheet.height, scene.sheet.resolution)
-    if problem:
-        raise scene.error("[sheet]", problem)
     mesh, cracks = cut_sheet(scene, initial_mesh(scene))
     ln = resolve_loads(scene, mesh, log, min_anchors=0)
     n = mesh.n_nodes
