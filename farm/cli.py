@@ -27,12 +27,12 @@ def _log(line: str) -> None:
 def _paths(args: argparse.Namespace) -> tuple[Any, Path, Path]:
     """The scene, its absolute path and the absolute build folder (farm machines share paths)."""
     scene = load_scene(args.scene)
-    out = Path(args.out) if args.out else default_out(scene.name)
+    out = Path(args.out) if getattr(args, "out", None) else default_out(scene.name)
     return scene, Path(args.scene).resolve(), out.resolve()
 
 
 def _settings(args: argparse.Namespace, scene: Any) -> FarmSettings:
-    return resolve(scene, partition=args.partition, time_limit=args.time_limit,
+    return resolve(scene, partition=getattr(args, "partition", None), time_limit=args.time_limit,
                    cpus_per_task=args.cpus_per_task, mem=args.mem, retries=args.retries)
 
 
@@ -89,7 +89,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _openjd_template(args: argparse.Namespace) -> int:
-    scene, scene_path, out = _paths(args)
+    scene, scene_path, _ = _paths(args)
     path = openjd.write_template(openjd.job_template(scene, scene_path, _settings(args, scene)), args.output)
     if args.check:
         openjd.check(path)
@@ -112,18 +112,23 @@ def _report_cmd(args: argparse.Namespace) -> int:
     return _report(scene, scene_path, out, time.monotonic(), verdict="not done")
 
 
-def _settings_flags(p: argparse.ArgumentParser) -> None:
+def _settings_flags(p: argparse.ArgumentParser, partition: bool = True) -> None:
+    """The farm settings' flags; `partition` False where no SLURM job is made (an OpenJD template)."""
     d = FarmSettings()
-    p.add_argument("--partition", help="SLURM partition (default: the scene's [farm] or the cluster's default)")
+    if partition:
+        p.add_argument("--partition", help="SLURM partition (default: the scene's [farm] or the cluster's default)")
     p.add_argument("--time-limit", type=int, metavar="MIN", help="wall-clock limit per task in minutes (0: none)")
     p.add_argument("--cpus-per-task", type=int, metavar="C", help=f"cores per task = render threads (default {d.cpus_per_task})")
     p.add_argument("--mem", metavar="M", help="memory per task: MiB or a size like 4G (default: cluster's)")
     p.add_argument("--retries", type=int, metavar="R", help=f"extra attempts of a failing task (default {d.retries})")
 
 
-def _scene_flags(p: argparse.ArgumentParser) -> None:
+def _scene_flags(p: argparse.ArgumentParser, out: bool = True) -> None:
+    """SCENE and --out; `out` False where the build folder is not ours to choose (an OpenJD
+    template leaves OutDir to the farm: a job parameter without a default)."""
     p.add_argument("scene", help="scene TOML file")
-    p.add_argument("--out", type=Path, help="build folder (default build/<scene name>); on shared storage for a farm")
+    if out:
+        p.add_argument("--out", type=Path, help="build folder (default build/<scene name>); on shared storage for a farm")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,12 +143,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, metavar="S", help="slurm: give up waiting after S seconds (default: none)")
     s.add_argument("--jobs", "-j", type=int, metavar="J", help="local: parallel make jobs (default: the CPU count)")
     s.set_defaults(func=_run)
-    s = sub.add_parser("openjd-template", help="write SCENE's Open Job Description job template (Deadline Cloud)")
-    _scene_flags(s)
+    s = sub.add_parser("openjd-template", help="write SCENE's Open Job Description job template (Deadline Cloud)",
+                       description="The template's RepoDir, SceneFile and OutDir are job parameters without "
+                                   "defaults (the farm's submitter or `openjd run -p` gives them), so it takes no "
+                                   "--out; and no --partition (SLURM's).",
+                       allow_abbrev=False)  # else --out would be taken for -o/--output
+    _scene_flags(s, out=False)
     s.add_argument("-o", "--output", type=Path, required=True, help="template file to write (JSON, also valid YAML)")
     s.add_argument("--check", action=argparse.BooleanOptionalAction, default=True,
                    help="validate it with `openjd check` (default)")
-    _settings_flags(s)
+    _settings_flags(s, partition=False)
     s.set_defaults(func=_openjd_template)
     s = sub.add_parser("task", help="one farm task: skip when its output is valid, else run it with retries")
     s.add_argument("stage", choices=jobs.STAGES)

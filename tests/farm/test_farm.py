@@ -197,6 +197,16 @@ def test_openjd_template_passes_openjd_check_with_a_step_per_stage(tmp_path):
     assert check.returncode == 0, check.stdout + check.stderr
 
 
+def test_openjd_template_refuses_the_flags_it_cannot_honour(tmp_path):
+    """OutDir is the farm's job parameter and partitions are SLURM's: the template command takes
+    neither --out nor --partition (it had accepted and ignored both), and writes nothing."""
+    for flag in (("--out", tmp_path / "b"), ("--partition", "gpu")):
+        path = tmp_path / "job.json"
+        proc = run_farm("openjd-template", SCENE, "-o", path, "--no-check", *flag)
+        assert proc.returncode == 2 and f"unrecognized arguments: {flag[0]}" in proc.stderr, explain(proc)
+        assert not path.exists()
+
+
 @needs_openjd
 def test_openjd_run_of_one_render_task_matches_the_local_frame(local_out, tmp_path):
     template = tmp_path / "job.json"
