@@ -38,7 +38,8 @@ import scipy.sparse as sp
 from pipeline.sim.fem import shape_gradients
 from pipeline.sim.solver import diagonal_positions
 from pipeline.sim.shell import bending
-from pipeline.sim.shell.membrane import deformation_gradient, green_strain, membrane_terms, second_piola
+from pipeline.sim.shell.membrane import (deformation_gradient, green_strain, linearized_strain, membrane_terms,
+                                         second_piola)
 from pipeline.geometry import vertex_normals
 from pipeline.sim.shell.topology import ShellTopology, carry_edge_dofs, shell_topology
 
@@ -271,18 +272,20 @@ class ShellEnergy:
         return self._edge_pos
 
     def element_terms(self, q: np.ndarray, order: int = 2, project: bool | str = True,
-                      terms: tuple = TERMS, fallback: bool = False):
+                      terms: tuple = TERMS, fallback: bool = False, stress: np.ndarray | None = None):
         """Per face: membrane energy (m,), bending energy (m,), gradient (m, 21) over `self.dofs`
         and the Hessian as (face part (m, 21, 21) over `self.dofs`, edge part (e, 12, 12) over the
         edge stencils `bending.edge_stencil` or None) (None above `order`); see `evaluate` for
         `project`, `terms`. With `fallback` (order 2, project=False) a fifth item: a function
         giving the Gauss–Newton Hessian (project=True) as the same pair, from this pass's
-        intermediates (the same operations on the same numbers: bit for bit)."""
+        intermediates (the same operations on the same numbers: bit for bit). stress: (m, 3) Pa, the
+        membrane stress of the Hessian's geometric stiffness (`membrane.membrane_terms`; None: the
+        stress at q)."""
         x, phi = self.split(q)
         unknown = set(terms) - set(TERMS)
         if unknown:
             raise ValueError(f"ShellEnergy: unknown term(s) {sorted(unknown)}, expected some of {TERMS}")
-        Em, gm, Hm = membrane_terms(x, self.tris, self.grad, self.area, self.thickness, self.D, order)
+        Em, gm, Hm = membrane_terms(x, self.tris, self.grad, self.area, self.thickness, self.D, order, stress)
         if "membrane" not in terms:
             Em, gm, Hm = 0.0 * Em, None if gm is None else 0.0 * gm, None if Hm is None else 0.0 * Hm
         sff = bending.FaceSFF(x, phi, self.tris, self.topology, self.clamped, self.directors, order)
@@ -330,15 +333,17 @@ class ShellEnergy:
         return Em, Eb, g, (H, He)
 
     def evaluate(self, q, order: int = 2, project: bool | str = True, terms: tuple = TERMS,
-                 fallback: bool = False) -> Evaluation:
+                 fallback: bool = False, stress: np.ndarray | None = None) -> Evaluation:
         """Energy (J) at q, with its gradient (order ≥ 1) and sparse Hessian (order 2). project:
         False (exact Hessian), True or "gauss-newton" (Gauss–Newton bending, clamped membrane),
         "eigen" (per-face eigenvalue clamping of the whole element);
         terms: the energies included, a subset of ("membrane", "bending") (an excluded one counts 0);
         fallback (order 2, project=False): also keep `Evaluation.projected`, the Gauss–Newton Hessian
         from the same element pass (Newton's fallback where the exact one is indefinite: it saves
-        the kinematics, the membrane and the second fundamental form of a second pass)."""
-        out = self.element_terms(q, order, project, terms, fallback=fallback and order >= 2)
+        the kinematics, the membrane and the second fundamental form of a second pass); stress: (m, 3)
+        Pa, the membrane stress of the Hessian's geometric stiffness (None: the stress at q, the
+        exact Hessian; Newton's mixed first iteration gives the substep's start stress)."""
+        out = self.element_terms(q, order, project, terms, fallback=fallback and order >= 2, stress=stress)
         Em, Eb, g, H = out[:4]
         parts = {"membrane": float(np.sum(Em)), "bending": float(np.sum(Eb))}
         grad = None
@@ -361,6 +366,14 @@ class ShellEnergy:
         """(m, 3) second Piola–Kirchhoff stress [S11, S22, S12], Pa, in the rest (sheet) frame."""
         x = np.asarray(x, dtype=np.float64).reshape(self.n_vertices, 3)
         return second_piola(green_strain(deformation_gradient(x, self.tris, self.grad)), self.D)
+
+    def linearized_stress(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """(m, 3) Pa, D times the Green strain at x + dx to first order in dx (`membrane.
+        linearized_strain`; positions and displacements (n, 3) or flat, m): the stress Newton's
+        mixed iterations predict for a step dx."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_vertices, 3)
+        dx = np.asarray(dx, dtype=np.float64).reshape(self.n_vertices, 3)
+        return second_piola(linearized_strain(x, dx, self.tris, self.grad), self.D)
 
     def curvature(self, q: np.ndarray) -> np.ndarray:
         """(m, 3) κ = [K11, K22, 2 K12], 1/m, the rest-frame curvature (K = +∇∇w for a deflection w

@@ -105,9 +105,11 @@ class ShellState:
     cracks: tuple = ()
     factorizer: Factorizer | None = None
     sheet_contact: SheetContact | None = None  # with [simulation] contact: the pieces' barrier (ipctk)
-    a: np.ndarray | None = None  # (n, 3) m/s², the last implicit Euler substep's acceleration (`_newton_start`)
-    a_smooth: bool = False  # whether the substep before the last predicted the last one's motion (`_newton_start`)
     rebuilds: "Rebuilds | None" = None  # the energies and contacts of recent cut sheets, shared with the trials
+    # x is a converged solve on this mesh (not cut since, its last substep converged): the next
+    # substep's mixed Newton iterations start from its membrane stress (newton.minimize's
+    # stress_positions); a cut sheet's stress is the uncut one's, which the cut is about to release
+    settled: bool = True
 
     @property
     def positions(self) -> np.ndarray:
@@ -336,41 +338,23 @@ def _criterion(scene: Scene, energy: ShellEnergy, q: np.ndarray, x: np.ndarray) 
     return _separation(energy, voigt_tensor(energy.membrane_stress(x)), scene.material.thickness)
 
 
-def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellState, inertia: Inertia,
-                  target: np.ndarray, terms: tuple, accel: np.ndarray | None) -> np.ndarray:
+def _newton_start(energy: ShellEnergy, q: np.ndarray, fr: _Frame, state: ShellState, inertia: Inertia) -> np.ndarray:
     """Newton's start for an implicit Euler substep: q with the free positions at the predictor
-    x̂ = xₙ + h vₙ, or at x̂ + h² a (a the last substep's acceleration, `accel`: the second-order
-    extrapolation of the motion; `step` passes it only while the motion is smooth: where the
-    substep before would have gained from it, ‖a_new − a‖ < ‖a_new‖, and not after a break)
-    where that has the lower incremental potential Φ. Drape at 2.2k
-    triangles, frames 5–8: 4 Newton iterations per substep from x̂ + h² a against 6–10 from x̂,
-    because x̂ leaves out gravity's h² g (1 mm a substep) and the sheet's own acceleration, which
-    Newton otherwise recovers in steps of about 0.1 mm (the membrane's nonlinearity). Where x̂ has
-    the lower Φ (the motion can kink: a grip's path, an impact), Newton starts there. The start only moves
-    where Newton begins, not the minimum it finds (the same within `newton_tolerance`). Either
-    start is taken back to the sheet's position xₙ at ground contact and cut short along the way
-    where pieces would touch (contact's largest step), so Newton starts outside contact."""
+    x̂ = xₙ + h vₙ, taken back to the sheet's position xₙ at ground contact and cut short along the
+    way where pieces would touch (contact's largest step), so Newton starts outside contact. (A
+    start at x̂ + h² a, a the last substep's acceleration, saved iterations until Newton's mixed
+    iterations, whose stress does not come from the start: drape at 10k triangles 64 against 66
+    factorizations over frames 1–4, `hand_tear` 161 against 159 over 8 frames; it was removed.)"""
     n, free, x = energy.n_vertices, fr.free[:3 * energy.n_vertices], inertia.x_start
-    starts = [inertia.x_hat]
-    if accel is not None and accel[~fr.pin].any():
-        starts.insert(0, inertia.x_hat + inertia.h**2 * accel)
-    best, best_value = None, np.inf
-    for start in starts:
-        if fr.ground is not None:  # a point at or below the ground starts where it was
-            start = np.where((fr.ground.distance(start) <= 0.5 * fr.ground.dhat)[:, None], x, start)
-        if state.sheet_contact is not None:  # no further along the way than contact allows
-            alpha = state.sheet_contact.max_step(x, np.where(free.reshape(n, 3), start - x, 0.0))
-            start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
-        trial = q.copy()
-        trial[:3 * n] = np.where(free, start.ravel(), q[:3 * n])
-        if len(starts) == 1:
-            return trial
-        xt = trial[:3 * n].reshape(n, 3)
-        xt[fr.pin] = target[fr.pin]
-        value = objective(energy, trial, fr.f_total, inertia, 0, terms)[0]
-        if value < best_value:
-            best, best_value = trial, value
-    return q if best is None else best
+    start = inertia.x_hat
+    if fr.ground is not None:  # a point at or below the ground starts where it was
+        start = np.where((fr.ground.distance(start) <= 0.5 * fr.ground.dhat)[:, None], x, start)
+    if state.sheet_contact is not None:  # no further along the way than contact allows
+        alpha = state.sheet_contact.max_step(x, np.where(free.reshape(n, 3), start - x, 0.0))
+        start = x + 0.9 * alpha * (start - x) if alpha < 1.0 else start
+    trial = q.copy()
+    trial[:3 * n] = np.where(free, start.ravel(), q[:3 * n])
+    return trial
 
 
 class Rebuilds(ArrayCache):
@@ -425,8 +409,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
     terms, inertia = (), None
-    accel = state.a if state.a is not None and state.a.shape == x.shape else None
-    smooth = state.a_smooth and accel is not None
+    settled = state.settled
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, tuple(b + s * (a - b) for b, a in zip(before, after)))
@@ -437,20 +420,17 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
             inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
                               beta=sim.damping_stiffness, K_start=K_start)
-            q = _newton_start(energy, q, fr, state, inertia, target, terms, accel if smooth else None)
+            q = _newton_start(energy, q, fr, state, inertia)
         xq = q[:3 * n].reshape(n, 3)
         xq[fr.pin] = target[fr.pin]
         result = minimize(energy, q, free, f_total, inertia, sim.newton_tolerance, sim.newton_iterations,
-                          element_size, factorizer, terms)
+                          element_size, factorizer, terms,
+                          stress_positions=q_start[:3 * n].reshape(n, 3) if settled else None)
+        settled = result.converged
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
         if not static:
-            v_new = (x_new - x) / h
-            a_new = (v_new - v) / h
-            # the substep's motion is xₙ + h vₙ + h² a_new: x̂ + h² a (a the substep before's) was
-            # the better start iff ‖a_new − a‖ < ‖a_new‖ (`_newton_start`)
-            smooth = accel is not None and float(np.linalg.norm(a_new - accel)) < float(np.linalg.norm(a_new))
-            accel, v = a_new, v_new
+            v = (x_new - x) / h
         x = x_new.copy()
         newton.append({"iterations": result.iterations, "residual": result.residual, "converged": result.converged})
         factorizations += result.factorizations
@@ -485,7 +465,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, a=accel, a_smooth=smooth)
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, settled=settled)
     t2 = time.perf_counter()
     tear = ()
     if mat.fracture_energy is None:
@@ -494,8 +474,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
         candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
         t2 = time.perf_counter()
-        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max,
-                  **({} if accel is None else {"a": accel})}
+        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max}
         breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
         cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
         new_mesh, arrays = breaking.finish()
@@ -505,15 +484,15 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         else:
             new_energy, sheet_contact = energy, state.sheet_contact
         new_state = replace(frame_state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]),
-                            a=arrays.get("a"), phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
+                            phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
                             fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
                             factorizer=factorizer, sheet_contact=sheet_contact)
         zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
     else:
         new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
         new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi))
-    if done:  # a break changes the motion: the next substep starts from x̂
-        new_state = replace(new_state, a_smooth=False)
+    if done:  # the cut sheet is not a converged solve: the next substep starts with plain Newton
+        new_state = replace(new_state, settled=False)
     t3 = time.perf_counter()
     seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
                "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2,
@@ -604,7 +583,7 @@ class _Trial:
 
 def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
     """The sheet cut by `brk` (unrelaxed), or None when the remesher cannot cut there."""
-    values = {"x": state.x, "v": state.v, "fixed": state.fixed, **({} if state.a is None else {"a": state.a})}
+    values = {"x": state.x, "v": state.v, "fixed": state.fixed}
     if inertia is not None:
         values.update(x_hat=inertia.x_hat, x_start=inertia.x_start)
     breaking = Breaking(state.mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
@@ -613,7 +592,7 @@ def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose:
         return None
     mesh, arrays = breaking.finish()
     energy, phi, sheet_contact = _rebuilt(scene, state, mesh, arrays, state.phi)
-    trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], a=arrays.get("a"), phi=phi, energy=energy,
+    trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], phi=phi, energy=energy,
                     fixed=arrays["fixed"], fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
                     factorizer=Factorizer(state.factorizer.analyses if state.factorizer else None),
                     sheet_contact=sheet_contact)

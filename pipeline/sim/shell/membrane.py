@@ -10,6 +10,8 @@ Per face (rest shape gradients g_i of pipeline.sim.fem.shape_gradients, Σ g_i =
     ∂²W/∂x_i∂x_j = A t ([Bᵀ D B]_ij + (g_iᵀ S g_j) I₃)  (material + geometric stiffness)
 with B (3, 9) = ∂ε/∂x. At F = [I; 0] the in-plane block of the Hessian is the linear CST stiffness
 BᵀDB t A (pipeline.sim.fem.cst_stiffness) exactly; W is invariant under rigid motions of x.
+The geometric stiffness may take a stress given from elsewhere instead of S (`stress`: Newton's
+mixed first iteration, pipeline.sim.shell.newton); energy and gradient always take S.
 """
 from __future__ import annotations
 
@@ -27,18 +29,29 @@ def green_strain(F: np.ndarray) -> np.ndarray:
     return np.stack([0.5 * (C[:, 0, 0] - 1.0), 0.5 * (C[:, 1, 1] - 1.0), C[:, 0, 1]], axis=1)
 
 
+def linearized_strain(x: np.ndarray, dx: np.ndarray, tris: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """(m, 3) Voigt Green strain at x + dx to first order in dx: ε(x) + [δE11, δE22, 2 δE12] with
+    δE = sym(Fᵀ δF), F = F(x), δF = F(dx) ((n, 3) positions and displacements, m)."""
+    F = deformation_gradient(x, tris, grad)
+    C = np.einsum("mca,mcb->mab", F, deformation_gradient(dx, tris, grad))
+    return green_strain(F) + np.stack([C[:, 0, 0], C[:, 1, 1], C[:, 0, 1] + C[:, 1, 0]], axis=1)
+
+
 def second_piola(strain: np.ndarray, D: np.ndarray) -> np.ndarray:
     """(m, 3) S = D ε, Pa, Voigt [S11, S22, S12], for (m, 3) strains and (m, 3, 3) D (Pa)."""
     return np.einsum("mij,mj->mi", D, strain)
 
 
 def membrane_terms(x: np.ndarray, tris: np.ndarray, grad: np.ndarray, area: np.ndarray, thickness: np.ndarray,
-                   D: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+                   D: np.ndarray, order: int, stress: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Membrane energy per face (m,) J, its gradient (m, 9) J/m over the face's corner positions
     (x0, y0, z0, x1, ...), and its Hessian (m, 9, 9) J/m² (None above `order`).
 
     x: (n, 3) m; tris: (m, 3); grad: (m, 3, 2) rest shape gradients 1/m; area: (m,) rest areas m²;
-    thickness: (m,) m; D: (m, 3, 3) Pa plane-stress law in the sheet frame."""
+    thickness: (m,) m; D: (m, 3, 3) Pa plane-stress law in the sheet frame; stress: (m, 3) Pa
+    Voigt, the stress of the Hessian's geometric stiffness g_iᵀ S g_j (None: S at x, the exact
+    Hessian)."""
     F = deformation_gradient(x, tris, grad)
     eps = green_strain(F)
     S = second_piola(eps, D)
@@ -46,8 +59,7 @@ def membrane_terms(x: np.ndarray, tris: np.ndarray, grad: np.ndarray, area: np.n
     energy = 0.5 * w * np.einsum("mi,mi->m", eps, S)
     if order < 1:
         return energy, None, None
-    Smat = np.empty((len(tris), 2, 2))
-    Smat[:, 0, 0], Smat[:, 1, 1], Smat[:, 0, 1], Smat[:, 1, 0] = S[:, 0], S[:, 1], S[:, 2], S[:, 2]
+    Smat = _tensor(S)
     # ∂W/∂x_i = A t F S g_i
     FS = np.einsum("mca,mab->mcb", F, Smat)
     g = np.einsum("mcb,mib->mic", FS, grad).reshape(len(tris), 9) * w[:, None]
@@ -61,7 +73,16 @@ def membrane_terms(x: np.ndarray, tris: np.ndarray, grad: np.ndarray, area: np.n
     B[:, 2] = g1[:, :, None] * f0[:, None, :] + g0[:, :, None] * f1[:, None, :]
     B = B.reshape(len(tris), 3, 9)
     H = np.transpose(B, (0, 2, 1)) @ (D @ B)
+    if stress is not None:
+        Smat = _tensor(np.asarray(stress, dtype=np.float64))
     geo = np.einsum("mia,mab,mjb->mij", grad, Smat, grad)  # (m, 3, 3) g_iᵀ S g_j
     H = H.reshape(len(tris), 3, 3, 3, 3)
     H += geo[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]
     return energy, g, H.reshape(len(tris), 9, 9) * w[:, None, None]
+
+
+def _tensor(S: np.ndarray) -> np.ndarray:
+    """(m, 2, 2) symmetric tensors of (m, 3) Voigt [S11, S22, S12]."""
+    Smat = np.empty((len(S), 2, 2))
+    Smat[:, 0, 0], Smat[:, 1, 1], Smat[:, 0, 1], Smat[:, 1, 0] = S[:, 0], S[:, 1], S[:, 2], S[:, 2]
+    return Smat

@@ -34,6 +34,34 @@ membrane rotating about the line of two anchors) solvable; it grows 100-fold whe
 meets a non-positive pivot. Newton stops when the largest position update is below `tolerance` (m)
 and the largest edge-dof update times the mean element size is too.
 
+Mixed iterations (the MIP Newton of Magisano, Leonetti and Garcea, "How to improve efficiency and
+robustness of the Newton method in geometrically nonlinear structural problem discretized via
+displacement-based finite elements", CMAME 315, 2017). Paper's membrane is about 10⁵ times
+stiffer than its bending at the element scale, and a Newton step that moves the sheet
+out of plane by more than about its thickness stretches the membrane to second order; the
+Hessian at that point carries the spurious stress in its geometric stiffness g_iᵀ S g_j, and
+Newton crawls back in steps of about the thickness (0.1 mm on paper), whatever the substep or the
+tolerance (drape at 816 triangles, frames 1–4: 25–76 factorizations a frame at 1, 2, 4 or 8
+substeps, and as many at a tolerance of 1e-5 m as at 1e-6). Treating the membrane stress S as an
+unknown of its own (Hellinger–Reissner), condensed per face, leaves the right-hand side the displacement
+residual and changes only the stress in the geometric stiffness: S starts at the stress of the
+converged start of the substep (`stress_positions`: not of Newton's start, the predictor x̂,
+whose stretch is spurious too) and follows each step by S ← S + α (D (ε + B Δx) − S) (the strain
+linearized at the step's start, `ShellEnergy.linearized_stress`; α the line search's length).
+Mixed iterations go on while their steps are at least MIXED_BELOW × tolerance; then chord steps on
+the last mixed factor (by then S is within the step's linearization of S(x)) or exact iterations
+end the solve, under the same tests as before. Measured on the drape (4 substeps a frame), old code
+then new on a quiet machine: at 10k triangles frames 1–5 took 27/41/31/25/16 → 15/22/12/8/8
+factorizations and 17.7/24.2/16.2/12.2/7.6 → 11.3/12.8/7.4/4.9/4.6 s of Newton; at 816 triangles
+frames 1–6 185 → 79 factorizations; once the sheet swings smoothly a substep takes two (a mixed
+step from x̂, a second one below 100 × tolerance, a chord step that ends it). The positions stay
+within the tolerance of a solve at 1e-9 m (the tests' swinging sheet: 9e-7 m from a solve at
+1e-10 m, where plain Newton stopped 75 µm off, its steps crawling below the tolerance) except
+where the buckled sheet has two minima: at 816 triangles frame 3 found one 0.42 mm from plain Newton's (the same
+0.42 mm at a tolerance of 1e-9 m, so another minimum, not an error), 10–30 µm apart by frame 6.
+First iterations alone mixed (exact ones after) gained as much on the drape but lost elsewhere
+(49 → 66 factorizations on the test's randomly loaded sheet, where carrying the stress took 7).
+
 The endgame reuses the last factorization: once a full step is below CHORD_BELOW × tolerance the
 next iterations are chord steps (the L-BFGS step on the kept factor, `_chord_step`: a gradient and
 a back-substitution instead of a Hessian and a factorization) while each shrinks to CHORD_RATIO of
@@ -82,6 +110,10 @@ CHORD_RATIO = 0.5
 # full Newton step below tolerance leaves an error of the order of its square.
 CHORD_ERROR = 0.1
 LBFGS_PAIRS = 8
+# Newton's mixed iterations (the membrane stress an unknown of its own) last while the steps are at
+# least MIXED_BELOW × tolerance; then chord steps on the last mixed factor or exact iterations follow
+# (only they end Newton).
+MIXED_BELOW = 100.0
 
 
 @dataclass(frozen=True)
@@ -202,7 +234,7 @@ class Factorizer:
 
 
 def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, contacts: tuple = (),
-              project: bool | str = PROJECTION, fallback: bool = False):
+              project: bool | str = PROJECTION, fallback: bool = False, stress: np.ndarray | None = None):
     """Φ(q), its gradient (order ≥ 1) and Hessian (order 2; sparse, all dofs; the elastic part
     PSD-projected as `project` says: PROJECTION, or False for the exact one) over all dofs, and the
     energy's parts ({"membrane", "bending", "contact"}, J). ∇Φ at the prescribed
@@ -210,7 +242,9 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
     (pipeline.sim.shell.contact: the ground, the sheet's own pieces) on the positions. With
     `fallback` (order 2, project=False) a fifth item: a function giving the Hessian of
     project=PROJECTION at q from the same evaluation (its element pass and contact terms; bit for bit
-    the Hessian a second call would give), or None where Φ is infinite."""
+    the Hessian a second call would give), or None where Φ is infinite. stress: (m, 3) Pa, the
+    membrane stress of the Hessian's geometric stiffness (None: the stress at q; `minimize`'s mixed
+    first iteration)."""
     nx = 3 * energy.n_vertices
     x = q[:nx]
     barrier, contact_grad, contact_hess = 0.0, None, None
@@ -227,7 +261,7 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
     fallback = fallback and order >= 2
     if fallback and project is not False:
         raise ValueError("objective: fallback=True goes with the exact Hessian (project=False)")
-    ev = energy.evaluate(q, order=order, project=project, fallback=fallback)
+    ev = energy.evaluate(q, order=order, project=project, fallback=fallback, stress=stress)
     value = ev.value - float(f @ x) + barrier
     grad = None
     if order >= 1:
@@ -307,14 +341,21 @@ class FreeBlock:
 
 def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
              tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer,
-             contacts: tuple = ()) -> NewtonResult:
+             contacts: tuple = (), stress_positions: np.ndarray | None = None) -> NewtonResult:
     """Newton on Φ from q0 (prescribed dofs already at their targets, above the ground) over the
     `free` (dofs,) bool dofs; see the module docstring. f: (3n,) N applied forces and gravity;
     contacts: barrier terms (pipeline.sim.shell.contact) in Φ; no step goes into contact. Once a
-    full step is below CHORD_BELOW × tolerance the next steps are chord steps (`_chord_step`)."""
+    full step is below CHORD_BELOW × tolerance the next steps are chord steps (`_chord_step`).
+    stress_positions: (n, 3) m, the converged positions the substep starts from; where q0's differ,
+    the iterations are mixed ones (the module docstring) while their steps are at least
+    MIXED_BELOW × tolerance, starting from the membrane stress there; a mixed step never ends
+    Newton (the last one's factor may serve the chord steps)."""
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
+    mixed = None  # the mixed iterations' membrane stress (m, 3) Pa, or None: the exact Hessian
+    if stress_positions is not None and not np.array_equal(np.ravel(stress_positions), q[:nx]):
+        mixed = energy.membrane_stress(stress_positions)
     is_x = idx < nx
     timing = {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
     factorizations = 0
@@ -340,7 +381,7 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             step = _chord_step(kept, pairs, g)
         else:
             value, grad, hess, _, projected = objective(energy, q, f, inertia, 2, contacts, project=False,
-                                                        fallback=True)
+                                                        fallback=True, stress=mixed)
             g = grad[idx]
             residual = float(np.abs(g).max())
             H = free_block(hess)
@@ -381,8 +422,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
             alpha *= 0.5
         else:
             timing["line_search"] += time.perf_counter() - t2
-            if chord:  # a poor chord direction: a fresh factor
-                kept = None
+            if chord or mixed is not None:  # a poor chord or mixed direction: an exact factor
+                kept = mixed = None
                 continue
             # no decrease found: at the floor of round-off; q stays
             return NewtonResult(q, it, residual, _size(step, is_x, element_size) < tolerance, factorizations, timing,
@@ -390,7 +431,17 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         timing["line_search"] += time.perf_counter() - t2
         q_before, q, value = q, trial, v  # Φ at q: an evaluation of any order gives the same value
         size = _size(step if bounded else alpha * step, is_x, element_size)
-        if size < tolerance and (not chord or _chord_error(size, last) < CHORD_ERROR * tolerance):
+        was_mixed = mixed is not None
+        if was_mixed:  # the stress the step predicts
+            full = np.zeros(len(q))
+            full[idx] = step
+            mixed = mixed + alpha * (energy.linearized_stress(q_before[:nx], full[:nx]) - mixed)
+            if size >= MIXED_BELOW * tolerance:
+                last = size
+                continue
+            mixed = None  # on to chord steps on this factor, or exact ones; this step cannot end Newton
+        if (not was_mixed and size < tolerance
+                and (not chord or _chord_error(size, last) < CHORD_ERROR * tolerance)):
             value, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing, value)
         # chord steps while full steps stay small and each shrinks to CHORD_RATIO of the one before

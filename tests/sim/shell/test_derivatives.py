@@ -166,6 +166,47 @@ def test_the_fallback_hessian_equals_a_projected_evaluation_bit_for_bit(clamp, t
         energy.evaluate(q, 2, project=True, fallback=True)
 
 
+def test_the_membrane_hessian_takes_a_given_stress_in_its_geometric_stiffness_alone():
+    """Newton's mixed first iteration (`newton.minimize`) gives the membrane Hessian a stress of its
+    own. Against second differences of quadratic functions (exact up to round-off): with stress 0
+    the face Hessian is w BᵀDB, B the central difference of the Green strain (quadratic in x); a
+    stress S adds the Hessian of w Sᵀε(x) with S held fixed; and the stress at x itself gives the
+    exact Hessian bit for bit, the energy and gradient never change."""
+    from pipeline.sim.shell.membrane import green_strain, deformation_gradient, membrane_terms
+
+    energy = small_energy(False)
+    x = random_state(energy, np.random.default_rng(7))[:3 * energy.n_vertices].reshape(-1, 3)
+    args = (x, energy.tris, energy.grad, energy.area, energy.thickness, energy.D, 2)
+    m, w, h = len(energy.tris), energy.area * energy.thickness, 1e-3
+    exact = membrane_terms(*args)
+    same = membrane_terms(*args, stress=energy.membrane_stress(x))
+    for a, b in zip(exact, same):
+        assert np.array_equal(a, b)
+
+    def strain(shift):  # (m, 3) Green strain of every face with its corners moved by shift (m, 9)
+        corners = x[energy.tris] + shift.reshape(m, 3, 3)
+        flat = corners.reshape(-1, 3)
+        tris = np.arange(3 * m).reshape(m, 3)
+        return green_strain(deformation_gradient(flat, tris, energy.grad))
+
+    unit = np.eye(9)
+    B = np.stack([(strain(np.tile(h * unit[i], (m, 1))) - strain(np.tile(-h * unit[i], (m, 1)))) / (2 * h)
+                  for i in range(9)], axis=2)  # (m, 3, 9)
+    _, g0, H0 = membrane_terms(*args, stress=np.zeros((m, 3)))
+    assert np.array_equal(g0, exact[1])
+    material = w[:, None, None] * np.transpose(B, (0, 2, 1)) @ energy.D @ B
+    assert relative_error(H0, material) < 1e-9
+    S = np.random.default_rng(8).normal(scale=1e6, size=(m, 3))
+    phi = lambda shift: w * np.einsum("mi,mi->m", S, strain(shift))  # noqa: E731
+    geometric = np.zeros((m, 9, 9))
+    for i in range(9):  # loops over the 81 second differences of a 9-dof face
+        for j in range(9):
+            e_i, e_j = np.tile(h * unit[i], (m, 1)), np.tile(h * unit[j], (m, 1))
+            geometric[:, i, j] = (phi(e_i + e_j) - phi(e_i - e_j) - phi(e_j - e_i) + phi(-e_i - e_j)) / (4 * h * h)
+    H = membrane_terms(*args, stress=S)[2]
+    assert relative_error(H - H0, geometric) < 1e-9
+
+
 def test_unknown_projection_or_term_is_an_error():
     energy = small_energy(False)
     q = random_state(energy, np.random.default_rng(0))

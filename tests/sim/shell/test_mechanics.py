@@ -228,7 +228,7 @@ def test_with_damping_the_mechanical_energy_never_increases(damping_mass, dampin
 
 def swinging_sheet():
     """A 10 cm sheet held at its two top corners, falling and swinging (8 steps of 4 substeps): the
-    scene of the Newton-start and chord-step comparisons."""
+    scene of the mixed-iteration and chord-step comparisons."""
     return shell_scene(0.1, 0.1, 8, {"fixed": [{"at": [0.0, 0.1]}, {"at": [0.1, 0.1]}]}, steps=8, substeps=4,
                        damping_mass=0.5)
 
@@ -238,43 +238,106 @@ def largest_gap(run: list, other: list) -> float:
     return max(float(np.abs(a.positions - b.positions).max()) for a, b in zip(run, other))
 
 
-def test_the_extrapolated_newton_start_gives_the_same_motion_in_fewer_iterations(monkeypatch):
-    """Newton starts an implicit Euler substep from x̂ + h² a (the last substep's acceleration a,
-    while the motion is smooth: `mechanics._newton_start`). Started from the predictor x̂ alone (a
-    dropped before every step), the same falling, swinging sheet must pass through the same
-    positions, within 10 newton_tolerance (both solves stop within it of the same minimum), and take
-    more Newton iterations."""
-    from dataclasses import replace
+def tight(scene):
+    """The scene solved to 1e-10 m (300 iterations allowed): the reference motion."""
+    return scene.replace({"simulation": {"newton_tolerance": 1e-10, "newton_iterations": 300}}, name="tight")
 
-    from pipeline.sim.shell import mechanics as shell
 
-    scene = swinging_sheet()
-    extrapolated = all_steps(scene)
-    step = shell.step
-    monkeypatch.setattr(shell, "step", lambda state, sc, k: step(replace(state, a=None), sc, k))
-    predicted = all_steps(scene)
-    gap = largest_gap(extrapolated, predicted)
-    assert gap < 10 * scene.simulation.newton_tolerance, gap
-    iterations = [sum(x["iterations"] for s in run[1:] for x in s.report.newton) for run in (extrapolated, predicted)]
-    assert iterations[0] < iterations[1], iterations
+def a4_drape(frames: int):
+    """scenes/drape.toml (the A4 sheet falling from two corners) at resolution 24 (816 triangles)."""
+    from pathlib import Path
+
+    from pipeline.scene import load_scene
+
+    path = Path(__file__).resolve().parents[3] / "scenes" / "drape.toml"
+    return load_scene(path).replace({"sheet": {"resolution": 24}, "simulation": {"steps": frames}}, name="a4_drape")
 
 
 def test_the_chord_endgame_gives_the_same_motion_with_fewer_factorizations(monkeypatch):
     """Once Newton's full steps are below CHORD_BELOW × newton_tolerance it reuses its last factor
-    (L-BFGS chord steps, `newton._chord_step`). With the chord steps switched off (CHORD_BELOW = 0)
-    the same falling, swinging sheet must pass through the same positions, within 10
-    newton_tolerance, and take more factorizations."""
+    (L-BFGS chord steps, `newton._chord_step`). On the A4 drape's first 3 frames, with and without
+    chord steps (CHORD_BELOW = 0), the motion must stay within 10 newton_tolerance of the tight
+    solve, and the chord steps must save a tenth of the factorizations (measured 58 against 75)."""
     from pipeline.sim.shell import newton
 
-    scene = swinging_sheet()
+    scene = a4_drape(3)
+    reference = all_steps(tight(scene))
     chord = all_steps(scene)
     monkeypatch.setattr(newton, "CHORD_BELOW", 0.0)
     fresh = all_steps(scene)
-    gap = largest_gap(chord, fresh)
-    assert gap < 10 * scene.simulation.newton_tolerance, gap
-    assert all(x["converged"] for run in (chord, fresh) for s in run[1:] for x in s.report.newton)
+    for run in (chord, fresh):
+        gap = largest_gap(run, reference)
+        assert gap < 10 * scene.simulation.newton_tolerance, gap
+        assert all(x["converged"] for s in run[1:] for x in s.report.newton)
     counts = [sum(s.seconds["factorizations"] for s in run[1:]) for run in (chord, fresh)]
     assert counts[0] < 0.9 * counts[1], counts
+
+
+def test_mixed_iterations_follow_the_motion_closer_in_fewer_factorizations(monkeypatch):
+    """Newton's mixed iterations (`newton.minimize`'s stress_positions: the membrane stress an
+    unknown of its own, from the substep's converged start) against plain Newton (stress_positions
+    dropped) on the falling, swinging sheet: the mixed solve stays within 10 newton_tolerance of the
+    tight solve at every step (measured 9.0e-7 m), plain Newton's did not (it stopped early where
+    its steps crawled below the tolerance: 7.5e-5 m off by step 7), and the mixed one takes at most
+    60 % of plain Newton's factorizations (measured 72 against 225)."""
+    from pipeline.sim.shell import mechanics as shell
+
+    scene = swinging_sheet()
+    reference = all_steps(tight(scene))
+    mixed = all_steps(scene)
+    minimize = shell.minimize
+    monkeypatch.setattr(shell, "minimize", lambda *a, stress_positions=None, **k: minimize(*a, **k))
+    plain = all_steps(scene)
+    assert largest_gap(mixed, reference) < 10 * scene.simulation.newton_tolerance, largest_gap(mixed, reference)
+    assert largest_gap(plain, reference) > 10 * scene.simulation.newton_tolerance  # the case shows the difference
+    assert all(x["converged"] for run in (mixed, plain) for s in run[1:] for x in s.report.newton)
+    counts = [sum(s.seconds["factorizations"] for s in run[1:]) for run in (mixed, plain)]
+    assert counts[0] < 0.6 * counts[1], counts
+
+
+def small_flat_sheet():
+    """(energy, x, q0) of a 20 × 15 mm jittered sheet, 1 mm thick, flat at rest: the Newton solves'
+    own tests."""
+    from pipeline.sim.fem import plane_stress_matrix
+    from pipeline.sim.shell.energy import ShellEnergy
+    from tests.sim.shell.cases import mesh_of
+
+    mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, 0.3), 1e-3)
+    x = np.column_stack([mesh.rest, np.zeros(energy.n_vertices)])
+    return energy, x, energy.initial_dofs(x)
+
+
+def test_mixed_iterations_end_where_plain_newton_does():
+    """minimize's stress_positions: equal to the start's own positions, the solve is plain Newton's
+    bit for bit. Elsewhere (the substep's converged start, here the sheet at rest, against a start
+    with 20 µm of noise under random loads) the iterations are mixed until their steps are small: a
+    mixed step never ends Newton (one iteration allowed: not converged), the converged solves agree
+    within 10 tolerances, and the mixed one takes fewer factorizations (measured 7 against 49)."""
+    from pipeline.sim.shell.newton import Factorizer, Inertia, minimize
+
+    energy, x, q0 = small_flat_sheet()
+    rng = np.random.default_rng(22)
+    n = energy.n_vertices
+    inertia = Inertia(mass=np.full(n, 1e-4), x_hat=x + [0.0, 0.0, -2e-4], x_start=x, q_start=q0, h=0.01)
+    f = rng.normal(scale=1e-3, size=3 * n)
+    free = np.ones(len(q0), dtype=bool)
+    free[:2] = False
+    start = q0 + np.where(free, rng.normal(scale=2e-5, size=len(q0)), 0.0)
+    tol = 1e-9
+
+    def solve(iterations, positions):
+        return minimize(energy, start, free, f, inertia, tol, iterations, 0.005, Factorizer(),
+                        stress_positions=positions)
+
+    plain, same = solve(100, None), solve(100, start[:3 * n].reshape(n, 3))
+    assert np.array_equal(plain.q, same.q) and (plain.iterations, plain.factorizations) == (same.iterations,
+                                                                                          same.factorizations)
+    mixed = solve(100, x)
+    assert plain.converged and mixed.converged
+    assert np.abs(mixed.q - plain.q)[:3 * n].max() < 10 * tol
+    assert mixed.factorizations < plain.factorizations / 2, (mixed.factorizations, plain.factorizations)
+    assert not solve(1, x).converged
 
 
 def test_a_chord_step_meets_the_secant_condition_of_its_last_pair():
@@ -700,18 +763,12 @@ def test_newtons_result_carries_the_potential_an_evaluation_gives_at_its_result(
     (the tear loop takes a trial's potential from it instead of evaluating again): with inertia, both
     dampings and a ground barrier in range, on a converged solve, one cut short by the iteration
     limit (1 and 2 factorizing iterations) and one with no free dof."""
-    from pipeline.sim.fem import plane_stress_matrix
     from pipeline.sim.shell.contact import Ground
-    from pipeline.sim.shell.energy import ShellEnergy
     from pipeline.sim.shell.newton import Factorizer, Inertia, minimize, objective
-    from tests.sim.shell.cases import mesh_of
 
-    mesh = mesh_of("jittered", 0.02, 0.015, 3, seed=4)
-    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, 0.3), 1e-3)
+    energy, x, q0 = small_flat_sheet()
     rng = np.random.default_rng(21)
     n = energy.n_vertices
-    x = np.column_stack([mesh.rest, np.zeros(n)])
-    q0 = energy.initial_dofs(x)
     inertia = Inertia(mass=np.full(n, 1e-4), x_hat=x + [0.0, 0.0, -2e-4], x_start=x, q_start=q0, h=0.01,
                       alpha=0.5, beta=1e-3, K_start=energy.evaluate(q0, 2, project=True).hess)
     ground = Ground(height=-2.5e-4, dhat=1e-4, stiffness=np.full(n, 1.0), active=np.ones(n, dtype=bool))
