@@ -87,7 +87,7 @@ def _tear_numbers(scene, steps) -> dict:
 def test_trouser_tear_runs_along_the_slit_at_gamma_t_over_2():
     """Resolution 30 (h = 2.7 mm): the tear grows more than 2 cm, no crack point leaves the slit's
     line by more than one element (on the grid it stays on it), and the steady force is within 20 %
-    of Γ t / 2 = 0.5 N (measured +13.4 %)."""
+    of Γ t / 2 = 0.5 N (measured +12.3 %; +13.4 % before Newton's mixed iterations)."""
     h, scene, steps = _trouser(30)
     t = _tear_numbers(scene, steps)
     assert t["growth"] > 0.02
@@ -133,8 +133,9 @@ def test_trouser_force_converges_under_refinement():
     the force overshoots the threshold by up to one frame's rise, about 8 % of it per frame here, an
     error of the load step that refining h alone does not remove; with 40 steps at every resolution
     the errors were +10.3, +12.4, +11.7 % before Newton's chord endgame): every run stays on the slit's line, and the steady force's
-    error against Γ t / 2 falls with every refinement, fitted as a rate in h. Measured: +16.6, +13.4,
-    +9.5 %, rate 0.79; as e = e∞ + c h, e∞ = 3.4 % and c = 3.4 %/mm. At resolution 20 one crack point
+    error against Γ t / 2 falls with every refinement, fitted as a rate in h. Measured: +16.6, +12.3,
+    +8.9 %, rate 0.89; as e = e∞ + c h, e∞ = 1.7 % and c = 3.8 %/mm (+16.6, +13.4, +9.5 %, rate 0.79
+    before Newton's mixed iterations). At resolution 20 one crack point
     ends one element (4 mm) off the line, near the strip's end (2.5 mm before the chord endgame)."""
     errors, sizes = [], []
     for resolution in (20, 30, 40):
