@@ -426,14 +426,14 @@ def _toml_shaped(value: Any) -> Any:
 
 
 def toml_value(value: Any) -> str:
-    """A TOML literal for a parsed scene value (bool, int, float, string or list of them)."""
+    """A TOML literal for a parsed scene value (bool, int, float, string or list or tuple of them)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (int, float)):
         return repr(value)
     if isinstance(value, str):
         return json.dumps(value, ensure_ascii=False)  # a TOML basic string
-    if isinstance(value, list):
+    if isinstance(value, (list, tuple)):
         return "[" + ", ".join(toml_value(v) for v in value) + "]"
     raise SceneError(f"no TOML form for {value!r}")
 
@@ -453,11 +453,12 @@ def _merged(base: dict, changes: dict) -> dict:
 # --- parsing ------------------------------------------------------------------------------------
 
 def _fmt(v: Any) -> str:
-    if isinstance(v, str):
-        return f'"{v}"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return repr(v)
+    """A value quoted in an error message: as the scene file writes it (`toml_value`), or Python's
+    repr where TOML has no form for it (a table inside a list, a value of a Python caller)."""
+    try:
+        return toml_value(v)
+    except SceneError:
+        return repr(v)
 
 
 def _is_number(x: Any) -> bool:
