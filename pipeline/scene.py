@@ -146,12 +146,17 @@ SIMULATION_KEYS = (
         "(`fracture_stress`; README \"Shell mechanics\")",
         choices=("paper", "shell")),
     Key("integrator", "str", "implicit_euler", "", "shell only: \"implicit_euler\": each step is one frame of "
-        "`time_step` seconds in `substeps` implicit Euler substeps (Newton on the incremental potential); "
+        "`time_step` seconds in `substeps` implicit Euler substeps (Newton on the incremental potential; first "
+        "order in time); \"bdf2\": the same substeps by the second-order backward differentiation formula (the "
+        "same kind of potential, from the last two substeps; the first substep is implicit Euler's): second order "
+        "where the motion is smooth (a falling piece's error falls 4x per doubling of `substeps`, implicit "
+        "Euler's 2x), less where the sheet wrinkles (README \"Known limits\"); "
         "\"static\": the equilibrium under each step's loads, continued from the previous step (no inertia; "
-        "pieces without an anchor are held)", choices=("implicit_euler", "static"), shell_only=True),
+        "pieces without an anchor are held)", choices=("implicit_euler", "bdf2", "static"), shell_only=True),
     Key("time_step", "float", 1.0 / 24.0, "s", "shell only: simulated time per step (one frame; 1/24 s)",
         lambda v: 0.0 < v <= 10.0, "0 < time_step ≤ 10", shell_only=True),
-    Key("substeps", "int", 8, "", "shell only: implicit Euler substeps per step (Δt = time_step / substeps)",
+    Key("substeps", "int", 8, "", "shell only: time-integration substeps per step (Δt = time_step / substeps; "
+        "with \"static\": load increments)",
         lambda v: 1 <= v <= 10000, "1 ≤ substeps ≤ 10000", shell_only=True),
     Key("gravity", "vec3", (0.0, 0.0, -9.81), "m/s²", "shell only: gravitational acceleration (z towards the "
         "viewer, so the default pulls the sheet away from the default camera)", shell_only=True),

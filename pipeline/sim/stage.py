@@ -146,7 +146,7 @@ def step_record(scene: Scene, s: Step) -> dict:
     energy = {k: float(r.energy.get(k, 0.0)) for k in keys}
     record = {"step": s.index, "scene_digest": scene.stage_digest(STAGE), "mechanics": sim.mechanics}
     if sim.mechanics == "shell":
-        record["time"] = s.index * sim.time_step if sim.integrator == "implicit_euler" else None
+        record["time"] = s.index * sim.time_step if sim.integrator != "static" else None
     record.update({"loads": list(r.loads) if r.loads else zero_loads(scene), "energy": energy,
                    "newton": list(r.newton)})
     if shell and scene.material.fracture_energy is not None:

@@ -10,8 +10,11 @@ energy), carried by vertex pair.
 
 A step k is one frame: with `integrator = "implicit_euler"` `substeps` implicit Euler substeps of
 time_step / substeps seconds, each a Newton solve of the incremental potential (pipeline.sim.shell.
-newton); with `"static"` `substeps` equilibrium solves (continuation) under the loads moving
-linearly from step k − 1's to step k's. Loads: fixed nodes stay at their rest position (lifted to
+newton); with `"bdf2"` the same substeps by the second-order backward differentiation formula (the
+same potential with the predictor and step from the last two substeps, `_inertia`; the sheet's very
+first substep is implicit Euler's, and ShellState carries the substep before through splits); with
+`"static"` `substeps` equilibrium solves (continuation) under the loads moving linearly from step
+k − 1's to step k's. Loads: fixed nodes stay at their rest position (lifted to
 z = 0), a grip's nodes at rest + its offset (its displacements summed, or its path), forces (vec3)
 times their load curve, and gravity ρ t g on the lumped rest area of every node. After the frame
 the paper's criterion runs on the membrane's second Piola–Kirchhoff stress σ_m (rest frame) or,
@@ -110,6 +113,11 @@ class ShellState:
     # substep's mixed Newton iterations start from its membrane stress (newton.minimize's
     # stress_positions); a cut sheet's stress is the uncut one's, which the cut is about to release
     settled: bool = True
+    # integrator = "bdf2": the positions and velocities at the start of the last substep (xₙ₋₁,
+    # vₙ₋₁ of the next one), carried through every split like x and v; None before the first
+    # substep (BDF2's first is implicit Euler's) and for the other integrators
+    x_prev: np.ndarray | None = None
+    v_prev: np.ndarray | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -390,6 +398,31 @@ def _rebuilt(scene: Scene, state: ShellState, mesh: Mesh, arrays: dict, phi: np.
     return energy, energy.carry_edge_dofs(state.energy.topology, phi), contact
 
 
+def _inertia(sim, mass: np.ndarray, q_start: np.ndarray, x: np.ndarray, v: np.ndarray,
+             x_prev: np.ndarray | None, v_prev: np.ndarray | None, h: float, K_start) -> Inertia:
+    """A substep's Inertia from xₙ, vₙ (and, for `integrator = "bdf2"`, xₙ₋₁, vₙ₋₁; without them,
+    in the first substep, implicit Euler's): implicit Euler x̂ = xₙ + h vₙ; BDF2 ĥ = 2h/3,
+    x̃ = (4xₙ − xₙ₋₁)/3, x̂ = x̃ + ĥ (4vₙ − vₙ₋₁)/3, damping about (x̃, φₙ) (newton.py's docstring)."""
+    common = dict(mass=mass, x_start=x, q_start=q_start, alpha=sim.damping_mass, beta=sim.damping_stiffness,
+                  K_start=K_start)
+    if sim.integrator != "bdf2" or x_prev is None:
+        return Inertia(x_hat=x + h * v, h=h, **common)
+    hb = 2.0 * h / 3.0
+    x_ref = (4.0 * x - x_prev) / 3.0
+    q_ref = np.concatenate([x_ref.ravel(), q_start[x.size:]])
+    return Inertia(x_hat=x_ref + hb * (4.0 * v - v_prev) / 3.0, h=hb, q_ref=q_ref, **common)
+
+
+def _history(state: ShellState) -> dict:
+    """BDF2's past positions and velocities as per-vertex arrays for the remesher (none: {})."""
+    return {} if state.x_prev is None else {"x_prev": state.x_prev, "v_prev": state.v_prev}
+
+
+def _carried_history(arrays: dict) -> dict:
+    """`_history` back from the remesher's arrays, as ShellState fields (none: {})."""
+    return {"x_prev": frozen(arrays["x_prev"]), "v_prev": frozen(arrays["v_prev"])} if "x_prev" in arrays else {}
+
+
 def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
     """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
     the step number) when Newton meets a system it cannot solve."""
@@ -410,6 +443,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     factorizations = 0
     terms, inertia = (), None
     settled = state.settled
+    bdf2 = sim.integrator == "bdf2"
+    x_prev, v_prev = (None, None) if state.x_prev is None else (np.array(state.x_prev), np.array(state.v_prev))
     for j in range(1, sim.substeps + 1):  # loops over the frame's substeps
         s = j / sim.substeps
         target = _anchor_targets(scene, state, tuple(b + s * (a - b) for b, a in zip(before, after)))
@@ -418,8 +453,7 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         inertia = None
         if not static:
             K_start = energy.evaluate(q_start, order=2, project=True).hess if sim.damping_stiffness > 0 else None
-            inertia = Inertia(mass=mass, x_hat=x + h * v, x_start=x, q_start=q_start, h=h, alpha=sim.damping_mass,
-                              beta=sim.damping_stiffness, K_start=K_start)
+            inertia = _inertia(sim, mass, q_start, x, v, x_prev, v_prev, h, K_start)
             q = _newton_start(energy, q, fr, state, inertia)
         xq = q[:3 * n].reshape(n, 3)
         xq[fr.pin] = target[fr.pin]
@@ -429,8 +463,10 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         settled = result.converged
         q = result.q
         x_new = q[:3 * n].reshape(n, 3)
+        if bdf2:
+            x_prev, v_prev = x, v
         if not static:
-            v = (x_new - x) / h
+            v = inertia.velocity(x_new)
         x = x_new.copy()
         newton.append({"iterations": result.iterations, "residual": result.residual, "converged": result.converged})
         factorizations += result.factorizations
@@ -465,7 +501,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, settled=settled)
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, settled=settled,
+                          x_prev=x_prev, v_prev=v_prev)
     t2 = time.perf_counter()
     tear = ()
     if mat.fracture_energy is None:
@@ -474,7 +511,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         formation = make_formation(sim.seed, mat.formation_amplitude, mat.formation_length)
         candidates = fracture_candidates(scene, mesh, zeta, principal, element_factor(formation, mesh.rest, mesh.tris))
         t2 = time.perf_counter()
-        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max}
+        values = {"x": x, "v": v, "fixed": state.fixed, "zeta_max": principal[0], "sigma_max": sigma_max,
+                  **_history(frame_state)}
         breaking = Breaking(mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
         cracks, done, ids = apply_breaks(scene, breaking, candidates, state.cracks, k)
         new_mesh, arrays = breaking.finish()
@@ -486,11 +524,13 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         new_state = replace(frame_state, mesh=new_mesh, x=frozen(arrays["x"]), v=frozen(arrays["v"]),
                             phi=frozen(np.array(phi)), energy=new_energy, fixed=arrays["fixed"],
                             fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
-                            factorizer=factorizer, sheet_contact=sheet_contact)
+                            factorizer=factorizer, sheet_contact=sheet_contact, **_carried_history(arrays))
         zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
     else:
         new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
-        new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi))
+        history = {key: frozen(a) for key, a in _history(new_state).items()}
+        new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi),
+                            **history)
     if done:  # the cut sheet is not a converged solve: the next substep starts with plain Newton
         new_state = replace(new_state, settled=False)
     t3 = time.perf_counter()
@@ -583,9 +623,11 @@ class _Trial:
 
 def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
     """The sheet cut by `brk` (unrelaxed), or None when the remesher cannot cut there."""
-    values = {"x": state.x, "v": state.v, "fixed": state.fixed}
+    values = {"x": state.x, "v": state.v, "fixed": state.fixed, **_history(state)}
     if inertia is not None:
         values.update(x_hat=inertia.x_hat, x_start=inertia.x_start)
+        if inertia.q_ref is not None:
+            values["x_ref"] = inertia.x_ref()
     breaking = Breaking(state.mesh, values, {"grip": state.grip, "fixed_load": state.fixed_load})
     cracks, cut, cut_ids = apply_breaks(scene, breaking, (brk,), state.cracks, k)
     if not cut:
@@ -595,15 +637,16 @@ def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose:
     trial = replace(state, mesh=mesh, x=arrays["x"], v=arrays["v"], phi=phi, energy=energy,
                     fixed=arrays["fixed"], fixed_load=arrays["fixed_load"], grip=arrays["grip"], cracks=cracks,
                     factorizer=Factorizer(state.factorizer.analyses if state.factorizer else None),
-                    sheet_contact=sheet_contact)
+                    sheet_contact=sheet_contact, **_carried_history(arrays))
     fr = _frame(scene, trial, k)
     t_inertia = None
     if inertia is not None:
         phi_start = energy.carry_edge_dofs(state.energy.topology, inertia.q_start[3 * state.mesh.n_nodes:])
         q_start = np.concatenate([arrays["x_start"].ravel(), phi_start])
         K_start = energy.evaluate(q_start, order=2, project=True).hess if inertia.beta > 0 else None
+        q_ref = None if inertia.q_ref is None else np.concatenate([arrays["x_ref"].ravel(), phi_start])
         t_inertia = replace(inertia, mass=fr.mass, x_hat=arrays["x_hat"], x_start=arrays["x_start"],
-                            q_start=q_start, K_start=K_start)
+                            q_start=q_start, K_start=K_start, q_ref=q_ref)
     return _Trial(state=trial, inertia=t_inertia, terms=_terms(fr, trial, _anchor_targets(scene, trial, pose)),
                   frame=fr, q=np.concatenate([trial.x.ravel(), phi]), cut_ids=list(cut_ids),
                   length=crk.total_length(cracks) - crk.total_length(state.cracks))
@@ -626,8 +669,7 @@ def _relaxed_state(scene: Scene, trial: _Trial) -> ShellState:
     """The trial's sheet at its relaxed positions (velocities of the frame's last substep)."""
     n = trial.state.mesh.n_nodes
     x = trial.q[:3 * n].reshape(n, 3)
-    h = scene.simulation.time_step / scene.simulation.substeps
-    v = (x - trial.inertia.x_start) / h if trial.inertia is not None else np.zeros_like(x)
+    v = trial.inertia.velocity(x) if trial.inertia is not None else np.zeros_like(x)
     return replace(trial.state, x=x, v=v, phi=trial.q[3 * n:])
 
 

@@ -11,7 +11,10 @@ contact), f the applied forces and gravity, α the mass- and β the stiffness-pr
 (Kₙ the projected Hessian at the substep's start). Its stationarity condition is the implicit Euler
 update
 M (vₙ₊₁ − vₙ)/h = f − ∇E(xₙ₊₁) − α M vₙ₊₁ − β Kₙ vₙ₊₁. The static integrator drops the inertia and
-damping terms (Φ = E − fᵀx).
+damping terms (Φ = E − fᵀx). BDF2 (second order) is the same Φ with h → ĥ = 2h/3, x̂ = x̃ + ĥ ṽ,
+x̃ = (4xₙ − xₙ₋₁)/3, ṽ = (4vₙ − vₙ₋₁)/3, and the damping terms about q̃ = (x̃, φₙ) instead of qₙ
+(`Inertia.q_ref`): its stationarity condition is M (vₙ₊₁ − ṽ)/ĥ = f − ∇E − α M vₙ₊₁ − β Kₙ vₙ₊₁
+with vₙ₊₁ = (x − x̃)/ĥ = (3xₙ₊₁ − 4xₙ + xₙ₋₁)/(2h).
 
 Prescribed dofs (fixed and gripped nodes, held pieces) are set to their targets before the first
 iteration and never move; the others are free. Every iteration solves (H_ff + μI) Δ = −g_f with the
@@ -120,7 +123,9 @@ MIXED_BELOW = 100.0
 class Inertia:
     """The dynamic terms of a substep: mass (n,) kg per node, predictor x̂ (n, 3) m, start xₙ (n, 3)
     and qₙ (dofs), step h (s), damping α (1/s) and β (s) with Kₙ (the projected Hessian at qₙ, or
-    None when β = 0)."""
+    None when β = 0). q_ref (dofs): the reference q̃ of the velocity v = (x − x̃)/h and of the damping
+    terms where it is not qₙ (BDF2: x̃ = (4xₙ − xₙ₋₁)/3, φ̃ = φₙ, h = 2/3 of the substep); None: qₙ
+    (implicit Euler)."""
 
     mass: np.ndarray
     x_hat: np.ndarray
@@ -130,6 +135,15 @@ class Inertia:
     alpha: float = 0.0
     beta: float = 0.0
     K_start: sp.csr_matrix | None = None
+    q_ref: np.ndarray | None = None
+
+    def x_ref(self) -> np.ndarray:
+        """(n, 3) m: x̃, the positions the velocity is taken from."""
+        return self.x_start if self.q_ref is None else self.q_ref[:self.x_start.size].reshape(self.x_start.shape)
+
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        """(n, 3) m/s: the substep's velocity at positions x (n, 3), (x − x̃)/h."""
+        return (x - self.x_ref()) / self.h
 
 
 @dataclass(frozen=True)
@@ -272,10 +286,10 @@ def objective(energy, q, f: np.ndarray, inertia: Inertia | None, order: int, con
     if inertia is not None:
         m3 = np.repeat(inertia.mass, 3)
         d_hat = x - inertia.x_hat.ravel()
-        d_start = x - inertia.x_start.ravel()
+        d_start = x - inertia.x_ref().ravel()
         h = inertia.h
         value += 0.5 / h**2 * float(m3 @ (d_hat * d_hat)) + 0.5 * inertia.alpha / h * float(m3 @ (d_start * d_start))
-        dq = q - inertia.q_start
+        dq = q - (inertia.q_start if inertia.q_ref is None else inertia.q_ref)
         if inertia.beta > 0.0:
             value += 0.5 * inertia.beta / h * float(dq @ (inertia.K_start @ dq))
         if order >= 1:

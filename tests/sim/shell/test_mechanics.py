@@ -613,12 +613,12 @@ def test_a_triangle_collapsed_in_current_space_is_not_published():
 
 # --- 8. torn pieces -------------------------------------------------------------------------------
 
-def torn_strip(integrator: str):
+def torn_strip(integrator: str, substeps: int = 8):
     """A 0.1 × 0.02 m strip clamped at x ≤ 5 mm, cut fully across at x = 0.05 m before step 0: the
-    far half has no anchor. 3 frames of 8 substeps, default gravity."""
+    far half has no anchor. 3 frames of `substeps` substeps, default gravity."""
     return shell_scene(0.1, 0.02, 20, {"fixed": [{"box": [[0.0, 0.0], [0.005, 0.02]]}]},
                        sheet={"cuts": [{"points": [[0.05, 0.0], [0.05, 0.02]]}]}, integrator=integrator,
-                       steps=3, substeps=8)
+                       steps=3, substeps=substeps)
 
 
 def loose_nodes(step0) -> np.ndarray:
@@ -646,6 +646,79 @@ def test_a_torn_loose_piece_falls_freely():
         assert relative_error(z.mean(), continuum) < 1.0 / n + 1e-6, s.index
         # It falls flat and unstrained: x, y stay at rest.
         assert np.abs(s.positions[loose, :2] - s.rest[loose]).max() < 1e-9
+
+
+def bdf2_fall(g: float, h: float, substeps: int) -> list:
+    """z (m) of a free fall from rest after each of `substeps` substeps of h, by a literal loop over
+    the BDF2 recurrence with an implicit Euler first substep: z₁ = −g h², v₁ = z₁/h; then
+    z̃ = (4zₙ − zₙ₋₁)/3, ṽ = (4vₙ − vₙ₋₁)/3, zₙ₊₁ = z̃ + ĥ ṽ − ĥ² g, vₙ₊₁ = (zₙ₊₁ − z̃)/ĥ, ĥ = 2h/3."""
+    z, v = [0.0, -g * h * h], [0.0, -g * h]
+    hb = 2.0 * h / 3.0
+    for _ in range(substeps - 1):  # a scalar recurrence: the test's own answer, not the code's
+        zt, vt = (4.0 * z[-1] - z[-2]) / 3.0, (4.0 * v[-1] - v[-2]) / 3.0
+        z.append(zt + hb * vt - hb * hb * g)
+        v.append((z[-1] - zt) / hb)
+    return z
+
+
+def test_a_torn_loose_piece_falls_by_the_bdf2_recurrence_at_second_order():
+    """`integrator = "bdf2"`: the loose half falls rigidly along the BDF2 recurrence (`bdf2_fall`,
+    to 1e-6 of the drop at every frame), and its error against ½ g t² falls 4x per doubling of the
+    substeps (the first, implicit Euler substep's error h² g / 2 carried on: e = g h² / 2 · const),
+    where implicit Euler's (½ g t h) halves: after 3 frames of 4, 8 and 16 substeps the error ratios
+    must exceed 3.5, and BDF2's error at 8 substeps must be below a tenth of implicit Euler's."""
+    errors = {}
+    for substeps in (4, 8, 16):  # Newton to 1e-10 m: its 1 µm default is 5e-5 of the first drop at 16
+        scene = torn_strip("bdf2", substeps).replace({"simulation": {"newton_tolerance": 1e-10}})
+        steps = all_steps(scene)
+        loose = loose_nodes(steps[0])
+        g = -scene.simulation.gravity[2]
+        h = scene.simulation.time_step / substeps
+        expected = bdf2_fall(g, h, 3 * substeps)
+        for s in steps[1:]:
+            z = s.positions[loose, 2]
+            discrete = expected[s.index * substeps]
+            assert np.abs(z - discrete).max() < 1e-6 * abs(discrete), (substeps, s.index)
+            assert np.abs(s.positions[loose, :2] - s.rest[loose]).max() < 1e-9
+        t = 3 * scene.simulation.time_step
+        errors[substeps] = abs(float(steps[-1].positions[loose, 2].mean()) + 0.5 * g * t * t)
+        if substeps == 8:
+            implicit_euler = 0.5 * g * t * h  # its discrete fall −½ g h² N (N + 1) against ½ g t²
+    assert errors[4] / errors[8] > 3.5 and errors[8] / errors[16] > 3.5, errors
+    assert errors[8] < 0.1 * implicit_euler, (errors, implicit_euler)
+
+
+def released_cantilever(integrator: str, substeps: int) -> list:
+    """A strip clamped over its first two element rows, its tip pushed by a force that ramps up over
+    two frames and stays (tip deflection ~1 mm, no gravity), 8 frames of an eighth of its first
+    period each: positions per frame."""
+    L, b, res = 0.1, 0.005, 10
+    c = 2 * L / res
+    period = 2 * np.pi / 1.875**2 * np.sqrt(RHO * T * (L - c)**4 / D)
+    loads = {"fixed": [{"box": [[0.0, 0.0], [c, b]]}],
+             "force": [{"box": [[L, 0.0], [L, b]], "force": [0.0, 0.0, 3 * D * b * 1e-3 / (L - c)**3],
+                        "keys": [[0, 0.0], [2, 1.0]]}]}
+    scene = shell_scene(L, b, res, loads, gravity=[0.0, 0.0, 0.0], steps=8, substeps=substeps, time_step=period / 8,
+                        newton_tolerance=1e-12, newton_iterations=300, integrator=integrator)
+    return [s.positions for s in all_steps(scene)]
+
+
+@pytest.mark.slow
+def test_bdf2_follows_a_moving_cantilever_closer_than_implicit_euler():
+    """Against the same cantilever at 256 substeps a frame (both integrators converge to it), the
+    largest position error of BDF2 at 8 and 16 substeps is at most a third of implicit Euler's, and
+    falls faster with the substeps. Measured (512-substep reference): implicit Euler 2.2e-4, 1.3e-4 m,
+    BDF2 5.4e-5, 2.3e-5 m (rates 0.82 and 1.23: the stiff membrane modes the load's frame-wise
+    steps excite keep both below their formal orders)."""
+    reference = released_cantilever("bdf2", 256)
+
+    def error(run: list) -> float:
+        return max(float(np.abs(a - b).max()) for a, b in zip(run, reference))
+
+    ie = [error(released_cantilever("implicit_euler", n)) for n in (8, 16)]
+    bdf2 = [error(released_cantilever("bdf2", n)) for n in (8, 16)]
+    assert all(b < a / 3.0 for a, b in zip(ie, bdf2)), (ie, bdf2)
+    assert bdf2[0] / bdf2[1] > ie[0] / ie[1], (ie, bdf2)
 
 
 def test_a_torn_loose_piece_is_held_under_static():

@@ -199,6 +199,20 @@ def test_sparing_the_finalists_relaxation_changes_no_break(monkeypatch):
 
 
 @pytest.mark.slow
+def test_bdf2_carries_the_substep_before_through_every_break():
+    """`integrator = "bdf2"` on the shrunk hand_tear: it tears (at least two kept breaks), every
+    substep converges, and after every step the substep before (positions and velocities, BDF2's
+    history) has a row for every vertex of the torn sheet, finite, as x and v have."""
+    steps = list(simulate(_small_hand_tear().replace({"simulation": {"integrator": "bdf2"}})))
+    assert sum(len(s.report.breaks) for s in steps) >= 2
+    assert all(x["converged"] for s in steps[1:] for x in s.report.newton)
+    for s in steps[1:]:
+        st = s.state
+        assert st.x_prev.shape == st.v_prev.shape == st.x.shape, s.index
+        assert np.isfinite(st.x_prev).all() and np.isfinite(st.v_prev).all(), s.index
+
+
+@pytest.mark.slow
 def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
     """The trial breaks of a frame without a break recur in the next frame, and their analyses,
     energies and contact meshes are kept (newton.Analyses, mechanics.Rebuilds). The shrunk hand_tear
