@@ -221,7 +221,7 @@ def markdown(results: dict) -> str:
     if results.get("shell"):
         from .shell import markdown_rows
 
-        lines += markdown_rows(results["shell"])
+        lines += markdown_rows(results["shell"] + results.get("shell_bdf2", []))
         if "shell_growth_exponent" in results:
             lines += ["", f"Growth exponent of frame time against triangles: {results['shell_growth_exponent']:.2f}"]
     if results.get("tearing"):
@@ -295,6 +295,13 @@ def main(argv: list[str] | None = None) -> int:
               flush=True)
     if len(results["shell"]) > 1:
         results["shell_growth_exponent"] = frame_growth_exponent(results["shell"])
+    # BDF2 at 2 substeps, about as close to the motion as implicit Euler at 4 (README "Known limits")
+    results["shell_bdf2"] = []
+    for res in (27,) if quick else (27, 84):
+        r = bench_shell_frames(res, frames=2 if quick else 3, integrator="bdf2", substeps=2)
+        results["shell_bdf2"].append(r)
+        print(f"shell (bdf2, 2 substeps): {r['triangles']} triangles: {r['total']:.3f} s/frame, "
+              f"{r['factorizations']:.0f} factorizations", flush=True)
     from .shell import bench_tear_frames
 
     # hand_tear at its own resolution (quick), and at ≈ 10k and 50k triangles, with and without contact

@@ -18,9 +18,14 @@ def _frame_seconds(sec: dict) -> float:
     return sec["newton"] + sec["tensor"] + sec["remesh"]
 
 
-def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
+def bench_shell_frames(resolution: int, frames: int = 3, integrator: str | None = None,
+                       substeps: int | None = None) -> dict:
+    """The drape at `resolution`, frames 2 to frames + 1; integrator, substeps: other than the
+    scene's (implicit Euler, 4)."""
+    sim = {"steps": frames + 1, **({"integrator": integrator} if integrator else {}),
+           **({"substeps": substeps} if substeps else {})}
     scene = load_scene(ROOT / "scenes" / "drape.toml").replace(
-        {"sheet": {"resolution": resolution}, "simulation": {"steps": frames + 1}}, name=f"bench_shell_r{resolution}")
+        {"sheet": {"resolution": resolution}, "simulation": sim}, name=f"bench_shell_r{resolution}")
     rows, n, m = [], 0, 0
     for s in simulate(scene):
         n, m = s.state.mesh.n_nodes, s.state.mesh.n_tris
@@ -34,7 +39,8 @@ def bench_shell_frames(resolution: int, frames: int = 3) -> dict:
                      "converged": all(x["converged"] for x in s.report.newton)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "factorizations", "assembly",
                                                                 "solve", "line_search", "total")}
-    return {"resolution": resolution, "nodes": n, "triangles": m, "substeps": scene.simulation.substeps,
+    return {"resolution": resolution, "nodes": n, "triangles": m, "integrator": scene.simulation.integrator,
+            "substeps": scene.simulation.substeps,
             "frames": len(rows), "all_converged": all(r["converged"] for r in rows), **med}
 
 
@@ -77,11 +83,13 @@ def markdown_tear_rows(rows: list[dict]) -> list[str]:
 
 
 def markdown_rows(rows: list[dict]) -> list[str]:
-    lines = ["", "## Shell mechanics, per frame (scenes/drape.toml, implicit Euler; median frame)", "",
-             "| triangles | substeps | Newton iterations | factorizations | assembly s | solve s | line search s | frame s |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["", "## Shell mechanics, per frame (scenes/drape.toml; median frame)", "",
+             "| triangles | integrator | substeps | Newton iterations | factorizations | assembly s | solve s | "
+             "line search s | frame s |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['triangles']} | {r['substeps']} | {r['iterations']:.0f} | {r['factorizations']:.0f} | "
+        lines.append(f"| {r['triangles']} | {r['integrator']} | {r['substeps']} | {r['iterations']:.0f} | "
+                     f"{r['factorizations']:.0f} | "
                      f"{r['assembly']:.3f} | {r['solve']:.3f} | {r['line_search']:.3f} | {r['total']:.3f}"
                      + ("" if r["all_converged"] else " (not all substeps converged)") + " |")
     return lines
