@@ -688,7 +688,7 @@ def test_a_torn_loose_piece_falls_by_the_bdf2_recurrence_at_second_order():
     assert errors[8] < 0.1 * implicit_euler, (errors, implicit_euler)
 
 
-def released_cantilever(integrator: str, substeps: int) -> list:
+def pushed_cantilever(integrator: str, substeps: int) -> list:
     """A strip clamped over its first two element rows, its tip pushed by a force that ramps up over
     two frames and stays (tip deflection ~1 mm, no gravity), 8 frames of an eighth of its first
     period each: positions per frame."""
@@ -705,18 +705,17 @@ def released_cantilever(integrator: str, substeps: int) -> list:
 
 @pytest.mark.slow
 def test_bdf2_follows_a_moving_cantilever_closer_than_implicit_euler():
-    """Against the same cantilever at 256 substeps a frame (both integrators converge to it), the
-    largest position error of BDF2 at 8 and 16 substeps is at most a third of implicit Euler's, and
-    falls faster with the substeps. Measured (512-substep reference): implicit Euler 2.2e-4, 1.3e-4 m,
-    BDF2 5.4e-5, 2.3e-5 m (rates 0.82 and 1.23: the stiff membrane modes the load's frame-wise
-    steps excite keep both below their formal orders)."""
-    reference = released_cantilever("bdf2", 256)
+    """Against the same cantilever at 256 substeps a frame (the reference motion), the largest
+    position error of BDF2 at 8 and 16 substeps is at most a third of implicit Euler's, and falls
+    faster with the substeps. Measured (512-substep reference): implicit Euler 2.2e-4, 1.3e-4 m,
+    BDF2 5.4e-5, 2.3e-5 m (rates 0.82 and 1.23, both below the integrators' formal orders here)."""
+    reference = pushed_cantilever("bdf2", 256)
 
     def error(run: list) -> float:
         return max(float(np.abs(a - b).max()) for a, b in zip(run, reference))
 
-    ie = [error(released_cantilever("implicit_euler", n)) for n in (8, 16)]
-    bdf2 = [error(released_cantilever("bdf2", n)) for n in (8, 16)]
+    ie = [error(pushed_cantilever("implicit_euler", n)) for n in (8, 16)]
+    bdf2 = [error(pushed_cantilever("bdf2", n)) for n in (8, 16)]
     assert all(b < a / 3.0 for a, b in zip(ie, bdf2)), (ie, bdf2)
     assert bdf2[0] / bdf2[1] > ie[0] / ie[1], (ie, bdf2)
 
