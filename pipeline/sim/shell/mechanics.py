@@ -419,8 +419,9 @@ def _history(state: ShellState) -> dict:
 
 
 def _carried_history(arrays: dict) -> dict:
-    """`_history` back from the remesher's arrays, as ShellState fields (none: {})."""
-    return {"x_prev": frozen(arrays["x_prev"]), "v_prev": frozen(arrays["v_prev"])} if "x_prev" in arrays else {}
+    """`_history`'s arrays out of `arrays` (the remesher's, or `_history`'s own), read-only, as
+    ShellState fields (none: {})."""
+    return {key: frozen(arrays[key]) for key in ("x_prev", "v_prev") if key in arrays}
 
 
 def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
@@ -528,9 +529,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
     else:
         new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
-        history = {key: frozen(a) for key, a in _history(new_state).items()}
         new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi),
-                            **history)
+                            **_carried_history(_history(new_state)))
     if done:  # the cut sheet is not a converged solve: the next substep starts with plain Newton
         new_state = replace(new_state, settled=False)
     t3 = time.perf_counter()
@@ -665,7 +665,7 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     return result.value
 
 
-def _relaxed_state(scene: Scene, trial: _Trial) -> ShellState:
+def _relaxed_state(trial: _Trial) -> ShellState:
     """The trial's sheet at its relaxed positions (velocities of the frame's last substep)."""
     n = trial.state.mesh.n_nodes
     x = trial.q[:3 * n].reshape(n, 3)
@@ -737,7 +737,7 @@ def _tear_by_energy(scene: Scene, state: ShellState, k: int, inertia: Inertia | 
         ratio = best[1]["released"] / best[1]["needed"]
         if LOOKAHEAD_FLOOR <= ratio < 1.0 and len(done) + 2 <= sim.max_breaks_per_step:
             _, record, trial = best
-            relaxed = _relaxed_state(scene, trial)
+            relaxed = _relaxed_state(trial)
             second = _best_trial(scene, relaxed, k, trial.inertia, pose, potential,
                                  _criterion(scene, relaxed.energy, trial.q, relaxed.x)[0], tear,
                                  crack_id=trial.cut_ids[0], needed_before=record["needed"])
@@ -751,6 +751,6 @@ def _tear_by_energy(scene: Scene, state: ShellState, k: int, inertia: Inertia | 
             done.append(brk)
             ids.extend(trial.cut_ids)
         trial = chain[-1][2]
-        state, inertia, terms, q, fr = _relaxed_state(scene, trial), trial.inertia, trial.terms, trial.q, trial.frame
+        state, inertia, terms, q, fr = _relaxed_state(trial), trial.inertia, trial.terms, trial.q, trial.frame
         zeta, principal, sigma_max = _criterion(scene, state.energy, q, state.x)
     return state, done, ids, tear, principal[0], sigma_max
