@@ -16,7 +16,15 @@ build-folder layout). Names below are imported on first use, so `import pipeline
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
+
+# OpenMP teams of one thread in this process (read when the OpenMP runtime loads, so before
+# CHOLMOD's): CHOLMOD's supernodal factor asks for its own thread count, whatever omp_set_num_threads
+# says, and a process whose OpenMP runtime has started a team cannot fork (the forked worker's
+# next team waits for threads it does not have), so the tear loop's trial workers would hang
+# (pipeline.sim.shell.workers checks the limit before it forks). The bytes do not depend on it.
+os.environ.setdefault("OMP_THREAD_LIMIT", "1")
 
 _API = {
     "Scene": "pipeline.scene",
