@@ -23,8 +23,9 @@ from pipeline.io.layout import Layout
 REPO_ROOT = Path(__file__).resolve().parents[1]
 STAGES = ("simulate", "texture", "render")
 JOB_ENV_VAR = "TEARSHEET_FARM_JOB"
-# Thread pools besides Dr.Jit's that a job may start (numpy's BLAS in the texture stage).
-THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+# Thread pools besides Dr.Jit's that a job may start (numpy's BLAS in the texture stage), and the
+# simulation's trial-break workers (pipeline.sim.shell.workers): each as many as the task's cores.
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TEARSHEET_SIM_WORKERS")
 
 
 @dataclass(frozen=True)

@@ -255,6 +255,14 @@ class ShellEnergy:
             self._pattern = ScatterPattern(nodes, local_nodes, local_comps, self.n_vertices, self.n_dofs)
         return self._pattern
 
+    def prepare(self) -> "ShellEnergy":
+        """Builds what the Hessian's assembly builds on first use (the scatter pattern, its diagonal,
+        the edge stencils' positions: 0.4 s at 10k triangles), so that forked workers
+        (pipeline.sim.shell.workers) inherit them instead of each building its own; returns self."""
+        self.pattern().diagonal
+        self._edge_positions()
+        return self
+
     def _edge_positions(self) -> np.ndarray:
         """(e, 12, 12) data positions of the edge stencils' ψ Hessians (cached with the pattern): each
         edge's four vertices (bending.edge_stencil) are among the six of a face beside it (its corners

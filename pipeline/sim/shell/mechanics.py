@@ -52,6 +52,7 @@ from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
+from pipeline.sim.shell.workers import forked_map, worker_count
 from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
                                    separation_fields)
 from pipeline.tolerances import TOL
@@ -665,6 +666,25 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     return result.value
 
 
+def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
+    """`_relax` of every trial (each in place) with `iterations` more Newton iterations, on the
+    trial workers (pipeline.sim.shell.workers: the same numbers on any number of them); returns
+    their potentials after (J)."""
+    def run(trial: _Trial):
+        contact0 = CONTACT_TIME.seconds
+        value = _relax(scene, trial, iterations)
+        return trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0
+
+    for trial in trials:  # built here once (kept with the cut sheet in Rebuilds), not in every worker
+        trial.state.energy.prepare()
+    results, forked = forked_map(run, trials, worker_count())
+    for trial, (q, iterations_so_far, converged, _, contact_seconds) in zip(trials, results):
+        trial.q, trial.iterations, trial.converged = q, iterations_so_far, converged
+        if forked:  # the workers' seconds in contact (CPU seconds: they ran side by side)
+            CONTACT_TIME.seconds += contact_seconds
+    return [r[3] for r in results]
+
+
 def _relaxed_state(trial: _Trial) -> ShellState:
     """The trial's sheet at its relaxed positions (velocities of the frame's last substep)."""
     n = trial.state.mesh.n_nodes
@@ -682,14 +702,16 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     (J) is what its earlier breaks need. Every trial's record is appended to `tear`."""
     sim, mat = scene.simulation, scene.material
     screen = min(SCREEN_ITERATIONS, sim.newton_iterations)
-    trials = []
+    cuts = []
     for brk, ratio in _tear_candidates(scene, state.mesh, state.cracks, zeta, crack_id):  # a few trials
         trial = _cut(scene, state, k, inertia, pose, brk)
-        if trial is None or trial.length <= 0.0:
-            continue
+        if trial is not None and trial.length > 0.0:
+            cuts.append((brk, ratio, trial))
+    trials = []
+    for (brk, ratio, trial), value in zip(cuts, _relax_all(scene, [c[2] for c in cuts], screen)):
         needed = needed_before + mat.fracture_energy * ratio * mat.thickness * trial.length
         record = {"node": brk.node, "direction": [float(c) for c in brk.direction], "length": trial.length,
-                  "released": potential - _relax(scene, trial, screen), "needed": needed, "kept": False}
+                  "released": potential - value, "needed": needed, "kept": False}
         record["iterations"] = trial.iterations
         tear.append(record)
         trials.append((brk, record, trial))
@@ -697,9 +719,10 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     more = min(RELAX_ITERATIONS, sim.newton_iterations) - screen
     if trials and trials[0][1]["released"] < SCREEN_FLOOR * LOOKAHEAD_FLOOR * trials[0][1]["needed"]:
         more = 0  # none can break: the screened release is too far below (SCREEN_FLOOR)
+    going_on = [t for t in trials[:FINALISTS] if more > 0 and not t[2].converged]
+    for (_, record, _), value in zip(going_on, _relax_all(scene, [t[2] for t in going_on], more)):
+        record["released"] = potential - value
     for _, record, trial in trials[:FINALISTS]:
-        if more > 0 and not trial.converged:
-            record["released"] = potential - _relax(scene, trial, more)
         record["iterations"] = trial.iterations
     if not trials:
         return None

@@ -188,7 +188,9 @@ class Analyses(ArrayCache):
     breaks of a frame without a break are the cuts of the frame before (the same nodes and
     directions on the same rest mesh), so their patterns recur frame after frame, and so does the
     pattern without contact after contact ends; an analysis depends on the pattern alone, so a kept
-    one is the one CHOLMOD would compute again (0.22–0.32 s at 10k triangles)."""
+    one is the one CHOLMOD would compute again (0.22–0.32 s at 10k triangles). A trial relaxed in a
+    forked worker (pipeline.sim.shell.workers) reads the analyses kept here but keeps its own in
+    the worker, which ends with the round: there each trial analyses its pattern again."""
 
     KEPT = 8
 

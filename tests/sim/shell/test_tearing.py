@@ -217,11 +217,14 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
     """The trial breaks of a frame without a break recur in the next frame, and their analyses,
     energies and contact meshes are kept (newton.Analyses, mechanics.Rebuilds). The shrunk hand_tear
     with nothing kept (KEPT = 0) must give the same breaks, positions and triangles at every step, to
-    the byte, and the default run must have reused some."""
+    the byte, and the default run must have reused some. On one trial worker: forked workers'
+    analyses die with them (pipeline.sim.shell.workers), so only the serial path reuses them."""
     from pipeline.sim.shell import mechanics as shell
     from pipeline.sim.shell import newton
+    from pipeline.sim.shell.workers import WORKERS_ENV_VAR
 
-    kept = simulated(_small_hand_tear())
+    monkeypatch.setenv(WORKERS_ENV_VAR, "1")
+    kept = list(simulate(_small_hand_tear()))
     last = kept[-1].state
     assert last.rebuilds.hits > 0 and last.factorizer.analyses.hits > 0
     monkeypatch.setattr(shell.Rebuilds, "KEPT", 0)
@@ -233,6 +236,38 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
         assert [(x.node, x.direction.tolist()) for x in a.report.breaks] == \
                [(x.node, x.direction.tolist()) for x in b.report.breaks], a.index
         assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+
+
+@pytest.mark.slow
+def test_the_trial_workers_change_no_byte(monkeypatch):
+    """The shrunk hand_tear with its trial breaks relaxed on two worker processes
+    (pipeline.sim.shell.workers) and on none: the same breaks, the same tear records (every trial's
+    release and iterations) and the same positions and triangles at every step, to the byte; and
+    the two-worker run did fork."""
+    from pipeline.sim.shell import mechanics as shell
+    from pipeline.sim.shell import workers
+
+    forks = []
+
+    def counted(fn, items, n):
+        results, forked = workers.forked_map(fn, items, n)
+        forks.append(forked)
+        return results, forked
+
+    monkeypatch.setattr(shell, "forked_map", counted)
+    runs = {}
+    for n in (1, 2):
+        monkeypatch.setenv(workers.WORKERS_ENV_VAR, str(n))
+        forks.clear()
+        runs[n] = list(simulate(_small_hand_tear()))
+        assert any(forks) == (n > 1), n
+    assert sum(len(s.report.breaks) for s in runs[1]) >= 2
+    assert len(runs[1]) == len(runs[2])
+    for a, b in zip(runs[1], runs[2]):
+        assert a.report.tear == b.report.tear, a.index
+        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.phi.tobytes() == b.state.phi.tobytes(), a.index
         assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
 
 
@@ -281,9 +316,10 @@ sys.exit(main(sys.argv[1:]))
 @pytest.mark.slow
 def test_a_torn_sheet_with_contact_gives_the_same_bytes_on_any_thread_count(tmp_path):
     """The shrunk hand_tear (energy tearing, relaxation, contact) simulated in fresh processes with
-    1 and 2 threads, set as a farm job sets them (farm.jobs.THREAD_ENV_VARS), CHOLMOD's supernodal
-    factor forced on: every step file is the same bytes. Before pipeline.sim.solver.one_blas_thread,
-    one frame of an 816-triangle drape gave other bytes with 1 and 2 threads on that path."""
+    1 and 2 threads and trial workers, set as a farm job sets them (farm.jobs.THREAD_ENV_VARS, among
+    them TEARSHEET_SIM_WORKERS), CHOLMOD's supernodal factor forced on: every step file is the same
+    bytes. Before pipeline.sim.solver.one_blas_thread, one frame of an 816-triangle drape gave other
+    bytes with 1 and 2 threads on that path."""
     import hashlib
     import os
     import subprocess

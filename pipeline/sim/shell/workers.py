@@ -1,0 +1,84 @@
+"""The tear loop's trial relaxations on several cores (`[material] fracture_energy`): each trial
+break is a cut sheet relaxed by Newton on its own (pipeline.sim.shell.mechanics._best_trial), so
+the trials of a round run in forked worker processes, one trial per task, and come back as arrays.
+
+Same bytes whatever the number of workers: a worker is a fork of the stage at the round's start and
+runs the same single-threaded code on the same numbers as the serial loop (CHOLMOD's BLAS on one
+thread, ipctk on one thread); only the caches differ (a worker's CHOLMOD analyses and cut sheets die
+with it), and every cache hands back what a fresh computation gives. Tested in tests/sim/shell/
+test_tearing.py (one worker against two).
+
+Workers: the environment variable TEARSHEET_SIM_WORKERS (an integer ≥ 1), else the cores this
+process may run on (`os.sched_getaffinity`: a SLURM task's allocation, not the machine's). One
+worker, a single trial, or a platform without fork runs the trials in this process, and so does a
+process whose OpenMP runtime may run teams of more than one thread (`_fork_safe`: `import pipeline`
+sets OMP_THREAD_LIMIT=1 unless it is set, which holds only where no OpenMP runtime was loaded
+before): CHOLMOD's supernodal factor runs OpenMP teams of its own size, and a fork of a process
+whose runtime ran one hangs at the worker's first team (measured: every time, at 10k triangles).
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+from typing import Callable, Sequence
+
+from pipeline.errors import StageError
+
+WORKERS_ENV_VAR = "TEARSHEET_SIM_WORKERS"
+
+_TASK: tuple | None = None  # (function, items) of the running `forked_map`, inherited by its workers
+
+
+def worker_count() -> int:
+    """The trial workers: TEARSHEET_SIM_WORKERS, else this process's cores."""
+    raw = os.environ.get(WORKERS_ENV_VAR, "").strip()
+    if raw:
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise StageError(f"{WORKERS_ENV_VAR}={raw!r}: expected an integer ≥ 1 (the simulation's "
+                             "worker processes for trial breaks)")
+        return n
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+def _fork_safe() -> bool:
+    """True when every OpenMP runtime loaded in this process is limited to one thread per team
+    (omp_get_thread_limit), so that none has threads a fork would lose."""
+    import ctypes
+
+    from threadpoolctl import ThreadpoolController
+
+    for lib in ThreadpoolController().select(user_api="openmp").lib_controllers:
+        try:
+            limit = ctypes.CDLL(lib.filepath).omp_get_thread_limit()
+        except (OSError, AttributeError):
+            return False
+        if limit != 1:
+            return False
+    return True
+
+
+def _run(i: int):
+    fn, items = _TASK
+    return fn(items[i])
+
+
+def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]:
+    """([fn(item) for item in items] in order, whether worker processes computed them): with
+    `workers` > 1 and more than one item, in min(workers, len(items)) forked processes (fn and the
+    items reach them by the fork, only the results are pickled back)."""
+    global _TASK
+    if (workers <= 1 or len(items) <= 1 or "fork" not in multiprocessing.get_all_start_methods()
+            or not _fork_safe()):
+        return [fn(item) for item in items], False
+    _TASK = (fn, items)
+    try:
+        with multiprocessing.get_context("fork").Pool(min(workers, len(items))) as pool:
+            return pool.map(_run, range(len(items)), chunksize=1), True
+    finally:
+        _TASK = None

@@ -1,0 +1,79 @@
+"""The tear loop's trial workers (pipeline.sim.shell.workers): how many there are, and that a
+forked map gives what the serial loop gives, in order, with a worker's error raised here."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from pipeline.errors import StageError
+from pipeline.sim.shell import workers
+
+
+def test_the_worker_count_comes_from_the_environment_or_the_cores(monkeypatch):
+    monkeypatch.setenv(workers.WORKERS_ENV_VAR, "3")
+    assert workers.worker_count() == 3
+    monkeypatch.delenv(workers.WORKERS_ENV_VAR)
+    expected = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert workers.worker_count() == expected
+    for bad in ("0", "-2", "two", "1.5"):
+        monkeypatch.setenv(workers.WORKERS_ENV_VAR, bad)
+        with pytest.raises(StageError, match=rf"TEARSHEET_SIM_WORKERS='{bad}': expected an integer ≥ 1"):
+            workers.worker_count()
+
+
+def _heavy(a: np.ndarray):
+    """Something a worker computes from what it inherited: the array's sum and the worker's pid."""
+    return float(np.sum(np.sin(a))), os.getpid()
+
+
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="no fork here")
+def test_a_forked_map_gives_the_serial_results_in_order():
+    items = [np.linspace(0.0, float(i), 1000 + i) for i in range(5)]
+    serial, forked = workers.forked_map(_heavy, items, 1)
+    assert forked is False and {pid for _, pid in serial} == {os.getpid()}
+    parallel, forked = workers.forked_map(_heavy, items, 2)
+    assert forked is True
+    assert [s for s, _ in parallel] == [s for s, _ in serial]  # the same floats, in item order
+    assert os.getpid() not in {pid for _, pid in parallel}
+    single, forked = workers.forked_map(_heavy, items[:1], 4)  # one item: no fork for it
+    assert forked is False and single[0][0] == serial[0][0]
+
+
+def _failing(i: int):
+    if i == 2:
+        raise StageError("trial 2 met a singular system")
+    return i
+
+
+def test_a_workers_error_is_raised_in_the_stage():
+    with pytest.raises(StageError, match="trial 2 met a singular system"):
+        workers.forked_map(_failing, [0, 1, 2, 3], 2)
+
+
+_PROBE = """import os
+import pipeline
+from pipeline.sim.solver import cholmod_available
+from pipeline.sim.shell.workers import _fork_safe
+cholmod_available()  # loads CHOLMOD and its OpenMP runtime
+print(os.environ["OMP_THREAD_LIMIT"], _fork_safe())
+"""
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1 True"), ("3", "3 False")])
+def test_import_pipeline_limits_openmp_teams_unless_told_otherwise(given, expected):
+    """A fresh process: `import pipeline` sets OMP_THREAD_LIMIT=1 when it is unset, and the OpenMP
+    runtime CHOLMOD loads afterwards reads it, so forking is safe; a limit the user set stays, and
+    then the trial workers are not forked (their OpenMP runtime could hang)."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_THREAD_LIMIT"}
+    if given is not None:
+        env["OMP_THREAD_LIMIT"] = given
+    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=ROOT, check=True, capture_output=True,
+                         text=True).stdout.strip()
+    assert out == expected
