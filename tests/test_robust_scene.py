@@ -67,15 +67,40 @@ def test_a_shell_sheet_is_estimated_with_the_shells_memory_per_node():
         scene.replace({"sheet": {"resolution": resolution}}, name="bench")
 
 
+def test_each_trial_worker_beyond_the_first_adds_to_a_tearing_sheets_estimate(monkeypatch):
+    """With fracture_energy the estimate counts the trial workers (TEARSHEET_SIM_WORKERS, at most
+    MAX_WORKERS): each beyond the first adds SHELL_WORKER_BYTES_PER_NODE a node, and a refusal says
+    how many workers it counted; a sheet without tearing, or the paper's, counts none."""
+    from pipeline.scene import load_scene
+    from pipeline.sim.shell.workers import MAX_WORKERS, WORKERS_ENV_VAR
+
+    hand, drape = (load_scene(ROOT / "scenes" / f"{name}.toml") for name in ("hand_tear", "drape"))
+    nodes = budget.sheet_nodes(hand.sheet)
+    sizes = {}
+    for n in (1, 3, MAX_WORKERS + 4):
+        monkeypatch.setenv(WORKERS_ENV_VAR, str(n))
+        sizes[n] = (budget.simulation_estimate(hand).bytes, budget.simulation_estimate(drape).bytes)
+    assert sizes[3][0] - sizes[1][0] == 2 * budget.SHELL_WORKER_BYTES_PER_NODE * nodes
+    assert sizes[MAX_WORKERS + 4][0] - sizes[1][0] == (MAX_WORKERS - 1) * budget.SHELL_WORKER_BYTES_PER_NODE * nodes
+    assert sizes[1][1] == sizes[3][1]  # the drape does not tear: no trial workers
+    with pytest.raises(SceneError, match=r"3 trial workers \(TEARSHEET_SIM_WORKERS\)"):
+        monkeypatch.setenv(WORKERS_ENV_VAR, "3")
+        hand.replace({"sheet": {"resolution": 240}}, name="big_tear")
+
+
 @pytest.mark.slow
-def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path):
+def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path, monkeypatch):
     """The peak RSS of `pipeline simulate` in a fresh process (hand_tear at resolution 30 with
-    contact, 3 frames: energy tearing, trial breaks, the kept cut sheets) is below the estimate."""
+    contact, 3 frames: energy tearing, trial breaks, the kept cut sheets) is below the estimate, on
+    one trial worker (VmHWM is the process's alone; pipeline.budget adds each worker beyond it)."""
     import subprocess
     import sys
 
     from pipeline.scene import load_scene
+    from pipeline.sim.shell.workers import WORKERS_ENV_VAR
     from tests.conftest import write_scene
+
+    monkeypatch.setenv(WORKERS_ENV_VAR, "1")  # here (the estimate) and in the simulation below
 
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
         {"simulation": {"steps": 3, "contact": True}}, name="hand_tear_rss")

@@ -25,6 +25,9 @@ from typing import Callable, Sequence
 from pipeline.errors import StageError
 
 WORKERS_ENV_VAR = "TEARSHEET_SIM_WORKERS"
+# At most this many trials relax side by side, whatever the cores (a round tries about five breaks;
+# the memory budget counts each worker, pipeline.budget.SHELL_WORKER_BYTES_PER_NODE).
+MAX_WORKERS = 8
 
 _TASK: tuple | None = None  # (function, items) of the running `forked_map`, inherited by its workers
 
@@ -38,8 +41,8 @@ def worker_count() -> int:
         except ValueError:
             n = 0
         if n < 1:
-            raise StageError(f"{WORKERS_ENV_VAR}={raw!r}: expected an integer ≥ 1 (the simulation's "
-                             "worker processes for trial breaks)")
+            raise StageError(f"environment variable {WORKERS_ENV_VAR}={raw!r}, expected an integer ≥ 1 (the "
+                             "simulation's worker processes for trial breaks)")
         return n
     if hasattr(os, "sched_getaffinity"):
         return max(1, len(os.sched_getaffinity(0)))
@@ -70,7 +73,7 @@ def _run(i: int):
 
 def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]:
     """([fn(item) for item in items] in order, whether worker processes computed them): with
-    `workers` > 1 and more than one item, in min(workers, len(items)) forked processes (fn and the
+    `workers` > 1 and more than one item, in min(workers, len(items), MAX_WORKERS) forked processes (fn and the
     items reach them by the fork, only the results are pickled back)."""
     global _TASK
     if (workers <= 1 or len(items) <= 1 or "fork" not in multiprocessing.get_all_start_methods()
@@ -78,7 +81,7 @@ def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]
         return [fn(item) for item in items], False
     _TASK = (fn, items)
     try:
-        with multiprocessing.get_context("fork").Pool(min(workers, len(items))) as pool:
+        with multiprocessing.get_context("fork").Pool(min(workers, len(items), MAX_WORKERS)) as pool:
             return pool.map(_run, range(len(items)), chunksize=1), True
     finally:
         _TASK = None

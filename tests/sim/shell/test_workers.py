@@ -19,7 +19,7 @@ def test_the_worker_count_comes_from_the_environment_or_the_cores(monkeypatch):
     assert workers.worker_count() == expected
     for bad in ("0", "-2", "two", "1.5"):
         monkeypatch.setenv(workers.WORKERS_ENV_VAR, bad)
-        with pytest.raises(StageError, match=rf"TEARSHEET_SIM_WORKERS='{bad}': expected an integer ≥ 1"):
+        with pytest.raises(StageError, match=rf"environment variable TEARSHEET_SIM_WORKERS='{bad}', expected an integer ≥ 1"):
             workers.worker_count()
 
 
