@@ -77,3 +77,14 @@ def test_import_pipeline_limits_openmp_teams_unless_told_otherwise(given, expect
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, cwd=ROOT, check=True, capture_output=True,
                          text=True).stdout.strip()
     assert out == expected
+
+
+def _dying(i: int):
+    if i == 1:
+        os._exit(9)  # as a worker killed for memory ends
+    return i
+
+
+def test_a_killed_worker_fails_the_stage_instead_of_hanging_it():
+    with pytest.raises(StageError, match="a trial-break worker process died.*TEARSHEET_SIM_WORKERS=1"):
+        workers.forked_map(_dying, [0, 1, 2, 3], 2)
