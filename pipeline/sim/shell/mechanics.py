@@ -666,23 +666,53 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     return result.value
 
 
+def _relaxation_inputs(trial: _Trial) -> list:
+    """The arrays a trial's relaxation reads besides its energy (`_relax`): the cut sheet, its dofs,
+    anchors, frame, spring targets and inertia."""
+    st, fr, inertia = trial.state, trial.frame, trial.inertia
+    out = [st.mesh.rest, st.mesh.tris, trial.q, st.fixed, st.fixed_load, st.grip, fr.free, fr.f_total, fr.mass,
+           fr.spring_k] + [t.target for t in trial.terms if isinstance(t, GripSprings)]
+    if inertia is not None:
+        out += [inertia.mass, inertia.x_hat, inertia.x_start, inertia.q_start]
+        out += [] if inertia.q_ref is None else [inertia.q_ref]
+    return out
+
+
+def _relaxes_alike(a: _Trial, b: _Trial) -> bool:
+    """Whether relaxing trial b is the computation relaxing a is: the same energy (the remesher cut
+    both candidates alike, so Rebuilds handed both the same cut sheet's) and the same arrays."""
+    if a.state.energy is not b.state.energy or (a.iterations, a.converged) != (b.iterations, b.converged):
+        return False
+    inputs_a, inputs_b = _relaxation_inputs(a), _relaxation_inputs(b)
+    return len(inputs_a) == len(inputs_b) and all(np.array_equal(u, w) for u, w in zip(inputs_a, inputs_b))
+
+
 def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
     """`_relax` of every trial (each in place) with `iterations` more Newton iterations, on the
     trial workers (pipeline.sim.shell.workers: the same numbers on any number of them); returns
-    their potentials after (J)."""
+    their potentials after (J). Trials that relax alike (`_relaxes_alike`: the criterion's node and
+    a tip's direction often cut the same edges) are relaxed once and share the result, the numbers
+    each would have given (10 % of the shipped `hand_tear`'s trial iterations)."""
     def run(trial: _Trial):
         contact0 = CONTACT_TIME.seconds
         value = _relax(scene, trial, iterations)
         return trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0
 
-    for trial in trials:  # built here once (kept with the cut sheet in Rebuilds), not in every worker
-        trial.state.energy.prepare()
-    results, forked = forked_map(run, trials, worker_count())
-    for trial, (q, iterations_so_far, converged, _, contact_seconds) in zip(trials, results):
-        trial.q, trial.iterations, trial.converged = q, iterations_so_far, converged
-        if forked:  # the workers' seconds in contact (CPU seconds: they ran side by side)
-            CONTACT_TIME.seconds += contact_seconds
-    return [r[3] for r in results]
+    shared = []  # per trial, the position in `unique` of the trial it is relaxed as
+    unique = []
+    for trial in trials:  # a handful: a round's trial breaks
+        match = next((i for i, u in enumerate(unique) if _relaxes_alike(u, trial)), None)
+        if match is None:
+            unique.append(trial)
+            trial.state.energy.prepare()  # built here once (kept in Rebuilds with the cut sheet), not in every worker
+        shared.append(len(unique) - 1 if match is None else match)
+    results, forked = forked_map(run, unique, worker_count())
+    if forked:  # the workers' seconds in contact (CPU seconds: they ran side by side)
+        CONTACT_TIME.seconds += sum(r[4] for r in results)
+    for trial, i in zip(trials, shared):
+        q, iterations_so_far, converged = results[i][:3]
+        trial.q, trial.iterations, trial.converged = q.copy(), iterations_so_far, converged
+    return [results[i][3] for i in shared]
 
 
 def _relaxed_state(trial: _Trial) -> ShellState:

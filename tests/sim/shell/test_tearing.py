@@ -272,6 +272,36 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
 
 
 @pytest.mark.slow
+def test_trials_cut_alike_are_relaxed_once_and_change_no_byte(monkeypatch):
+    """Candidates that the remesher cuts alike are relaxed once (mechanics._relaxes_alike). The
+    shrunk hand_tear with every trial relaxed on its own must give the same tear records (every
+    trial's release and iterations), positions and triangles at every step, to the byte, and the
+    default run must have relaxed fewer trials."""
+    from pipeline.sim.shell import mechanics as shell
+
+    relaxations = []
+    relax = shell._relax
+
+    def counted(scene, trial, iterations):
+        relaxations.append(iterations)
+        return relax(scene, trial, iterations)
+
+    monkeypatch.setattr(shell, "_relax", counted)
+    monkeypatch.setenv("TEARSHEET_SIM_WORKERS", "1")  # the count is this process's
+    shared = list(simulate(_small_hand_tear()))
+    n_shared = len(relaxations)
+    monkeypatch.setattr(shell, "_relaxes_alike", lambda a, b: False)
+    relaxations.clear()
+    alone = list(simulate(_small_hand_tear()))
+    assert n_shared < len(relaxations), (n_shared, len(relaxations))
+    assert sum(len(s.report.breaks) for s in shared) >= 2 and len(shared) == len(alone)
+    for a, b in zip(shared, alone):
+        assert a.report.tear == b.report.tear, a.index
+        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+
+
+@pytest.mark.slow
 def test_a_torn_sheet_with_contact_stays_valid_and_never_passes_through_itself():
     """Every step of the shrunk hand_tear with contact: finite positions; the rest mesh valid
     (mesh_problems); in current space every triangle's area within 1 % of its rest area (paper
