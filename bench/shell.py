@@ -52,7 +52,7 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     collision detection, inside Newton and the tear loop; the trial workers' seconds added up), the
     frame's seconds; medians over the frames, and the total of breaks; `workers`: the trial workers
     (pipeline.sim.shell.workers; TEARSHEET_SIM_WORKERS or the cores)."""
-    from pipeline.sim.shell.workers import worker_count
+    from pipeline.cores import MAX_WORKERS, worker_count
 
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
         {"sheet": {"resolution": resolution}, "simulation": {"steps": frames, "contact": contact}},
@@ -69,7 +69,8 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
                      "total": _frame_seconds(sec)})
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
                                                                 "tearing", "newton", "contact_s", "total")}
-    return {"resolution": resolution, "triangles": m, "contact": contact, "workers": worker_count(), "frames": len(rows),
+    return {"resolution": resolution, "triangles": m, "contact": contact,
+            "workers": min(worker_count(), MAX_WORKERS), "frames": len(rows),
             "breaks": sum(r["breaks"] for r in rows), **med}
 
 

@@ -14,6 +14,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from pipeline.cores import MAX_WORKERS, worker_count
 from pipeline.sheetgrid import grid_shape
 
 BUDGET_ENV_VAR = "TEARSHEET_MEMORY_BUDGET"
@@ -95,8 +96,6 @@ def simulation_estimate(scene: Any) -> Estimate:
         return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",), what)
     per_node, keys = SHELL_BYTES_PER_NODE, ("sheet.resolution", "simulation.mechanics")
     if scene.material.fracture_energy is not None:
-        from pipeline.sim.shell.workers import MAX_WORKERS, worker_count
-
         workers = min(worker_count(), MAX_WORKERS)
         per_node, keys = (per_node + SHELL_TEARING_BYTES_PER_NODE + (workers - 1) * SHELL_WORKER_BYTES_PER_NODE,
                           keys + ("material.fracture_energy",))

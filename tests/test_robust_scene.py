@@ -72,7 +72,7 @@ def test_each_trial_worker_beyond_the_first_adds_to_a_tearing_sheets_estimate(mo
     MAX_WORKERS): each beyond the first adds SHELL_WORKER_BYTES_PER_NODE a node, and a refusal says
     how many workers it counted; a sheet without tearing, or the paper's, counts none."""
     from pipeline.scene import load_scene
-    from pipeline.sim.shell.workers import MAX_WORKERS, WORKERS_ENV_VAR
+    from pipeline.cores import MAX_WORKERS, WORKERS_ENV_VAR
 
     hand, drape = (load_scene(ROOT / "scenes" / f"{name}.toml") for name in ("hand_tear", "drape"))
     nodes = budget.sheet_nodes(hand.sheet)
@@ -97,7 +97,7 @@ def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path, monkey
     import sys
 
     from pipeline.scene import load_scene
-    from pipeline.sim.shell.workers import WORKERS_ENV_VAR
+    from pipeline.cores import WORKERS_ENV_VAR
     from tests.conftest import write_scene
 
     monkeypatch.setenv(WORKERS_ENV_VAR, "1")  # here (the estimate) and in the simulation below

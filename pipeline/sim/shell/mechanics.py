@@ -37,6 +37,7 @@ from typing import Callable
 
 import numpy as np
 
+from pipeline.cores import worker_count
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
 from pipeline.sim.anchors import cut_sheet, load_reactions, lumped_areas, resolve_loads
@@ -52,7 +53,7 @@ from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
-from pipeline.sim.shell.workers import forked_map, worker_count
+from pipeline.sim.shell.workers import forked_map
 from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
                                    separation_fields)
 from pipeline.tolerances import TOL

@@ -8,9 +8,9 @@ thread, ipctk on one thread); only the caches differ (a worker's CHOLMOD analyse
 with it), and every cache hands back what a fresh computation gives. Tested in tests/sim/shell/
 test_tearing.py (one worker against two).
 
-Workers: the environment variable TEARSHEET_SIM_WORKERS (an integer ≥ 1), else the cores this
-process may run on (`os.sched_getaffinity`: a SLURM task's allocation, not the machine's), at most
-MAX_WORKERS. One worker, a single trial, or a platform without fork runs the trials in this
+Workers (pipeline.cores): the environment variable TEARSHEET_SIM_WORKERS (an integer ≥ 1), else
+the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation, not the
+machine's), at most MAX_WORKERS. One worker, a single trial, or a platform without fork runs the trials in this
 process, and so does a process whose OpenMP runtime may run teams of more than one thread
 (`_fork_safe`: `import pipeline` sets OMP_THREAD_LIMIT=1 unless it is set, which holds only where
 no OpenMP runtime was loaded before): CHOLMOD's supernodal factor runs OpenMP teams of its own size,
@@ -21,34 +21,12 @@ memory, say) fails the stage with a StageError instead of leaving it waiting.
 from __future__ import annotations
 
 import multiprocessing
-import os
 from typing import Callable, Sequence
 
+from pipeline.cores import MAX_WORKERS, WORKERS_ENV_VAR
 from pipeline.errors import StageError
 
-WORKERS_ENV_VAR = "TEARSHEET_SIM_WORKERS"
-# At most this many trials relax side by side, whatever the cores (a round tries about five breaks;
-# the memory budget counts each worker, pipeline.budget.SHELL_WORKER_BYTES_PER_NODE).
-MAX_WORKERS = 8
-
 _TASK: tuple | None = None  # (function, items) of the running `forked_map`, inherited by its workers
-
-
-def worker_count() -> int:
-    """The trial workers: TEARSHEET_SIM_WORKERS, else this process's cores."""
-    raw = os.environ.get(WORKERS_ENV_VAR, "").strip()
-    if raw:
-        try:
-            n = int(raw)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise StageError(f"environment variable {WORKERS_ENV_VAR}={raw!r}, expected an integer ≥ 1 (the "
-                             "simulation's worker processes for trial breaks)")
-        return n
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return max(1, os.cpu_count() or 1)
 
 
 def _fork_safe() -> bool:

@@ -221,7 +221,7 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
     analyses die with them (pipeline.sim.shell.workers), so only the serial path reuses them."""
     from pipeline.sim.shell import mechanics as shell
     from pipeline.sim.shell import newton
-    from pipeline.sim.shell.workers import WORKERS_ENV_VAR
+    from pipeline.cores import WORKERS_ENV_VAR
 
     monkeypatch.setenv(WORKERS_ENV_VAR, "1")
     kept = list(simulate(_small_hand_tear()))
@@ -245,6 +245,7 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
     (pipeline.sim.shell.workers) and on none: the same breaks, the same tear records (every trial's
     release and iterations) and the same positions and triangles at every step, to the byte; and
     the two-worker run did fork."""
+    from pipeline.cores import WORKERS_ENV_VAR
     from pipeline.sim.shell import mechanics as shell
     from pipeline.sim.shell import workers
 
@@ -258,7 +259,7 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
     monkeypatch.setattr(shell, "forked_map", counted)
     runs = {}
     for n in (1, 2):
-        monkeypatch.setenv(workers.WORKERS_ENV_VAR, str(n))
+        monkeypatch.setenv(WORKERS_ENV_VAR, str(n))
         forks.clear()
         runs[n] = list(simulate(_small_hand_tear()))
         assert any(forks) == (n > 1), n

@@ -1,4 +1,4 @@
-"""The tear loop's trial workers (pipeline.sim.shell.workers): how many there are, and that a
+"""The tear loop's trial workers (pipeline.sim.shell.workers): how many there are (pipeline.cores), and that a
 forked map gives what the serial loop gives, in order, with a worker's error raised here."""
 from __future__ import annotations
 
@@ -7,20 +7,22 @@ import os
 import numpy as np
 import pytest
 
+from pipeline import cores
 from pipeline.errors import StageError
 from pipeline.sim.shell import workers
 
 
 def test_the_worker_count_comes_from_the_environment_or_the_cores(monkeypatch):
-    monkeypatch.setenv(workers.WORKERS_ENV_VAR, "3")
-    assert workers.worker_count() == 3
-    monkeypatch.delenv(workers.WORKERS_ENV_VAR)
+    monkeypatch.setenv(cores.WORKERS_ENV_VAR, "3")
+    assert cores.worker_count() == 3
+    monkeypatch.delenv(cores.WORKERS_ENV_VAR)
     expected = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert workers.worker_count() == expected
+    assert cores.worker_count() == expected
     for bad in ("0", "-2", "two", "1.5"):
-        monkeypatch.setenv(workers.WORKERS_ENV_VAR, bad)
-        with pytest.raises(StageError, match=rf"environment variable TEARSHEET_SIM_WORKERS='{bad}', expected an integer ≥ 1"):
-            workers.worker_count()
+        monkeypatch.setenv(cores.WORKERS_ENV_VAR, bad)
+        expected = rf"environment variable TEARSHEET_SIM_WORKERS='{bad}', expected an integer ≥ 1"
+        with pytest.raises(StageError, match=expected):
+            cores.worker_count()
 
 
 def _heavy(a: np.ndarray):
