@@ -681,7 +681,7 @@ def _relaxation_inputs(trial: _Trial) -> list:
 
 def _relaxes_alike(a: _Trial, b: _Trial) -> bool:
     """Whether relaxing trial b is the computation relaxing a is: the same energy (the remesher cut
-    both candidates alike, so Rebuilds handed both the same cut sheet's) and the same arrays."""
+    both candidates alike, so Rebuilds handed both one cut sheet's energy) and the same arrays."""
     if a.state.energy is not b.state.energy or (a.iterations, a.converged) != (b.iterations, b.converged):
         return False
     inputs_a, inputs_b = _relaxation_inputs(a), _relaxation_inputs(b)
@@ -705,7 +705,7 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
         match = next((i for i, u in enumerate(unique) if _relaxes_alike(u, trial)), None)
         if match is None:
             unique.append(trial)
-            trial.state.energy.prepare()  # built here once (kept in Rebuilds with the cut sheet), not in every worker
+            trial.state.energy.prepare()  # here once (Rebuilds keeps it with the cut sheet), not in every worker
         shared.append(len(unique) - 1 if match is None else match)
     results, forked = forked_map(run, unique, worker_count())
     if forked:  # the workers' seconds in contact (CPU seconds: they ran side by side)
