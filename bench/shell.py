@@ -52,7 +52,7 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     collision detection, inside Newton and the tear loop; the trial workers' seconds added up), the
     frame's seconds; medians over the frames, and the total of breaks; `workers`: the trial workers
     (pipeline.sim.shell.workers; TEARSHEET_SIM_WORKERS or the cores)."""
-    from pipeline.cores import MAX_WORKERS, worker_count
+    from pipeline.cores import worker_count
 
     scene = load_scene(ROOT / "scenes" / "hand_tear.toml").replace(
         {"sheet": {"resolution": resolution}, "simulation": {"steps": frames, "contact": contact}},
@@ -70,7 +70,7 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
                                                                 "tearing", "newton", "contact_s", "total")}
     return {"resolution": resolution, "triangles": m, "contact": contact,
-            "workers": min(worker_count(), MAX_WORKERS), "frames": len(rows),
+            "workers": worker_count(), "frames": len(rows),
             "breaks": sum(r["breaks"] for r in rows), **med}
 
 

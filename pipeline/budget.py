@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from pipeline.cores import MAX_WORKERS, worker_count
+from pipeline.cores import worker_count
 from pipeline.sheetgrid import grid_shape
 
 BUDGET_ENV_VAR = "TEARSHEET_MEMORY_BUDGET"
@@ -34,8 +34,8 @@ SHELL_BYTES_PER_NODE = 120_000
 # (pipeline.sim.shell.mechanics.Rebuilds): hand_tear with contact 116 kB/node in all at 1.1k nodes,
 # 209 kB at 4.8k, 200 kB at 9.8k.
 SHELL_TEARING_BYTES_PER_NODE = 150_000
-# ... plus, per trial worker beyond the first (pipeline.sim.shell.workers: TEARSHEET_SIM_WORKERS or
-# the cores, at most MAX_WORKERS side by side), a worker's own Hessians, factors and copied pages:
+# ... plus, per trial worker beyond the first (pipeline.cores.worker_count: TEARSHEET_SIM_WORKERS or
+# the cores, at most MAX_WORKERS), a worker's own Hessians, factors and copied pages:
 # hand_tear with contact at 4.9k nodes, the stage and its two workers 1.55 GB in all (their
 # proportional set sizes summed), against 1.20 GB peak on one: 71 kB per node for the second worker,
 # which the figures above, with their margin (200–209 kB measured against 270), mostly cover.
@@ -96,7 +96,7 @@ def simulation_estimate(scene: Any) -> Estimate:
         return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",), what)
     per_node, keys = SHELL_BYTES_PER_NODE, ("sheet.resolution", "simulation.mechanics")
     if scene.material.fracture_energy is not None:
-        workers = min(worker_count(), MAX_WORKERS)
+        workers = worker_count()
         per_node, keys = (per_node + SHELL_TEARING_BYTES_PER_NODE + (workers - 1) * SHELL_WORKER_BYTES_PER_NODE,
                           keys + ("material.fracture_energy",))
         if workers > 1:

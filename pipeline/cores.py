@@ -15,7 +15,7 @@ MAX_WORKERS = 8
 
 
 def worker_count() -> int:
-    """The trial workers: TEARSHEET_SIM_WORKERS, else this process's cores."""
+    """The trial workers: TEARSHEET_SIM_WORKERS, else this process's cores; at most MAX_WORKERS."""
     raw = os.environ.get(WORKERS_ENV_VAR, "").strip()
     if raw:
         try:
@@ -25,7 +25,6 @@ def worker_count() -> int:
         if n < 1:
             raise StageError(f"environment variable {WORKERS_ENV_VAR}={raw!r}, expected an integer ≥ 1 (the "
                              "simulation's worker processes for trial breaks)")
-        return n
-    if hasattr(os, "sched_getaffinity"):
-        return max(1, len(os.sched_getaffinity(0)))
-    return max(1, os.cpu_count() or 1)
+        return min(n, MAX_WORKERS)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(cores, MAX_WORKERS))

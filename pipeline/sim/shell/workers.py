@@ -8,22 +8,22 @@ thread, ipctk on one thread); only the caches differ (a worker's CHOLMOD analyse
 with it), and every cache hands back what a fresh computation gives. Tested in tests/sim/shell/
 test_tearing.py (one worker against two).
 
-Workers (pipeline.cores): the environment variable TEARSHEET_SIM_WORKERS (an integer ≥ 1), else
-the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation, not the
-machine's), at most MAX_WORKERS. One worker, a single trial, or a platform without fork runs the
-trials in this process, and so does a process whose OpenMP runtime may run teams of more than one
+Workers (pipeline.cores.worker_count): the environment variable TEARSHEET_SIM_WORKERS (an integer
+≥ 1), else the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation,
+not the machine's), at most MAX_WORKERS. One worker, a single trial, or a platform without fork runs
+the trials in this process, and so does a process whose OpenMP runtime may run teams of more than one
 thread (`_fork_safe`: `import pipeline` sets OMP_THREAD_LIMIT=1 unless it is set, which holds
 only where no OpenMP runtime was loaded before): CHOLMOD's supernodal factor runs OpenMP teams of
 its own size, and a fork of a process whose runtime ran one hangs at the worker's first team
-(measured: every time, at 10k triangles). A worker's error is raised in the stage; a worker that dies (killed for
-memory, say) fails the stage with a StageError instead of leaving it waiting.
+(measured: every time, at 10k triangles). A worker's error is raised in the stage; a worker that
+dies (killed for memory, say) fails the stage with a StageError instead of leaving it waiting.
 """
 from __future__ import annotations
 
 import multiprocessing
 from typing import Callable, Sequence
 
-from pipeline.cores import MAX_WORKERS, WORKERS_ENV_VAR
+from pipeline.cores import WORKERS_ENV_VAR
 from pipeline.errors import StageError
 
 _TASK: tuple | None = None  # (function, items) of the running `forked_map`, inherited by its workers
@@ -53,8 +53,8 @@ def _run(i: int):
 
 def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]:
     """([fn(item) for item in items] in order, whether worker processes computed them): with
-    `workers` > 1 and more than one item, in min(workers, len(items), MAX_WORKERS) forked processes
-    (fn and the items reach them by the fork, only the results are pickled back)."""
+    `workers` > 1 and more than one item, in min(workers, len(items)) forked processes (fn and the
+    items reach them by the fork, only the results are pickled back)."""
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
@@ -64,8 +64,7 @@ def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]
         return [fn(item) for item in items], False
     _TASK = (fn, items)
     try:
-        with ProcessPoolExecutor(min(workers, len(items), MAX_WORKERS),
-                                 mp_context=multiprocessing.get_context("fork")) as pool:
+        with ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("fork")) as pool:
             return list(pool.map(_run, range(len(items)))), True
     except BrokenProcessPool:  # a worker was killed (by the kernel's OOM killer, say): no hang
         raise StageError(f"a trial-break worker process died (killed, perhaps for memory); rerun with "

@@ -17,7 +17,9 @@ def test_the_worker_count_comes_from_the_environment_or_the_cores(monkeypatch):
     assert cores.worker_count() == 3
     monkeypatch.delenv(cores.WORKERS_ENV_VAR)
     expected = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert cores.worker_count() == expected
+    assert cores.worker_count() == min(expected, cores.MAX_WORKERS)
+    monkeypatch.setenv(cores.WORKERS_ENV_VAR, str(cores.MAX_WORKERS + 5))
+    assert cores.worker_count() == cores.MAX_WORKERS
     for bad in ("0", "-2", "two", "1.5"):
         monkeypatch.setenv(cores.WORKERS_ENV_VAR, bad)
         expected = rf"environment variable TEARSHEET_SIM_WORKERS='{bad}', expected an integer ≥ 1"
