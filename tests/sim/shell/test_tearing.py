@@ -177,6 +177,17 @@ def _small_hand_tear():
     return scene.replace(changes, name="hand_tear_small")
 
 
+def _assert_same_steps(runs_a: list, runs_b: list):
+    """Two runs of one scene gave the same bytes: at every step the same tear records (every trial's
+    node, direction, release, need and iterations), positions, edge dofs and triangles."""
+    assert len(runs_a) == len(runs_b)
+    for a, b in zip(runs_a, runs_b):
+        assert a.report.tear == b.report.tear, a.index
+        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.phi.tobytes() == b.state.phi.tobytes(), a.index
+        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+
+
 @pytest.mark.slow
 def test_sparing_the_finalists_relaxation_changes_no_break(monkeypatch):
     """SCREEN_FLOOR spares the finalists' relaxation where the best screened trial is too far from
@@ -217,11 +228,12 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
     """The trial breaks of a frame without a break recur in the next frame, and their analyses,
     energies and contact meshes are kept (newton.Analyses, mechanics.Rebuilds). The shrunk hand_tear
     with nothing kept (KEPT = 0) must give the same breaks, positions and triangles at every step, to
-    the byte, and the default run must have reused some. On one trial worker: forked workers'
-    analyses die with them (pipeline.sim.shell.workers), so only the serial path reuses them."""
+    the byte (and the same tear records and edge dofs), and the default run must have reused
+    some. On one trial worker: forked workers' analyses die with them (pipeline.sim.shell.workers),
+    so only the serial path reuses them."""
+    from pipeline.cores import WORKERS_ENV_VAR
     from pipeline.sim.shell import mechanics as shell
     from pipeline.sim.shell import newton
-    from pipeline.cores import WORKERS_ENV_VAR
 
     monkeypatch.setenv(WORKERS_ENV_VAR, "1")
     kept = list(simulate(_small_hand_tear()))
@@ -231,12 +243,11 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
     monkeypatch.setattr(newton.Analyses, "KEPT", 0)
     fresh = list(simulate(_small_hand_tear()))
     assert fresh[-1].state.rebuilds.hits == 0 and fresh[-1].state.factorizer.analyses.hits == 0
-    assert len(kept) == len(fresh) and sum(len(s.report.breaks) for s in kept) >= 2
+    assert sum(len(s.report.breaks) for s in kept) >= 2
+    _assert_same_steps(kept, fresh)
     for a, b in zip(kept, fresh):
         assert [(x.node, x.direction.tolist()) for x in a.report.breaks] == \
                [(x.node, x.direction.tolist()) for x in b.report.breaks], a.index
-        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
-        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
 
 
 @pytest.mark.slow
@@ -264,12 +275,7 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
         runs[n] = list(simulate(_small_hand_tear()))
         assert any(forks) == (n > 1), n
     assert sum(len(s.report.breaks) for s in runs[1]) >= 2
-    assert len(runs[1]) == len(runs[2])
-    for a, b in zip(runs[1], runs[2]):
-        assert a.report.tear == b.report.tear, a.index
-        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
-        assert a.state.phi.tobytes() == b.state.phi.tobytes(), a.index
-        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+    _assert_same_steps(runs[1], runs[2])
 
 
 @pytest.mark.slow
@@ -278,6 +284,7 @@ def test_trials_cut_alike_are_relaxed_once_and_change_no_byte(monkeypatch):
     shrunk hand_tear with every trial relaxed on its own must give the same tear records (every
     trial's release and iterations), positions and triangles at every step, to the byte, and the
     default run must have relaxed fewer trials."""
+    from pipeline.cores import WORKERS_ENV_VAR
     from pipeline.sim.shell import mechanics as shell
 
     relaxations = []
@@ -288,18 +295,15 @@ def test_trials_cut_alike_are_relaxed_once_and_change_no_byte(monkeypatch):
         return relax(scene, trial, iterations)
 
     monkeypatch.setattr(shell, "_relax", counted)
-    monkeypatch.setenv("TEARSHEET_SIM_WORKERS", "1")  # the count is this process's
+    monkeypatch.setenv(WORKERS_ENV_VAR, "1")  # the count is this process's
     shared = list(simulate(_small_hand_tear()))
     n_shared = len(relaxations)
     monkeypatch.setattr(shell, "_relaxes_alike", lambda a, b: False)
     relaxations.clear()
     alone = list(simulate(_small_hand_tear()))
     assert n_shared < len(relaxations), (n_shared, len(relaxations))
-    assert sum(len(s.report.breaks) for s in shared) >= 2 and len(shared) == len(alone)
-    for a, b in zip(shared, alone):
-        assert a.report.tear == b.report.tear, a.index
-        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
-        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+    assert sum(len(s.report.breaks) for s in shared) >= 2
+    _assert_same_steps(shared, alone)
 
 
 @pytest.mark.slow
