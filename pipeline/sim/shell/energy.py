@@ -104,7 +104,9 @@ class ScatterPattern:
         gdofs = first[node_ids[:, local_nodes]] + local_comps  # (m, d)
         pair = inv[:, local_nodes[:, None], local_nodes[None, :]]  # (m, d, d)
         itype = np.int32 if nnz < 2**31 - 1 else np.int64
-        self.positions = (indptr[gdofs][:, :, None] + colprefix[pair] + local_comps[None, None, :]).astype(itype)
+        # C order: astype keeps the sum's strides, and a strided array is copied by every ravel
+        self.positions = np.ascontiguousarray(
+            (indptr[gdofs][:, :, None] + colprefix[pair] + local_comps[None, None, :]).astype(itype))
         self.indptr, self.indices, self.nnz, self.n_dofs = indptr, indices, nnz, n_dofs
         self.dofs = gdofs
         self._diagonal = None
