@@ -36,6 +36,7 @@ import functools
 
 import numpy as np
 
+from pipeline.sim.shell import kernels
 from pipeline.sim.shell.topology import ShellTopology
 
 # Local layout of a face's bending stencil (21 dofs): its corners v0, v1, v2 (dofs 0–8), the
@@ -202,7 +203,12 @@ def edge_angles(x: np.ndarray, topology: ShellTopology, clamped: np.ndarray, dir
     hess = np.zeros((n_e, 12, 12)) if order >= 2 else None
     ab, opp = topology.edges, topology.edge_opposite
     inner = np.flatnonzero(~topology.boundary)
-    if len(inner):
+    if len(inner) and kernels.AVAILABLE:
+        kernels.dihedral_half_angles(np.ascontiguousarray(x, dtype=np.float64), inner, ab[inner, 0], ab[inner, 1],
+                                     opp[inner, 0], opp[inner, 1], order, psi,
+                                     np.zeros((1, 12)) if grad is None else grad,
+                                     np.zeros((1, 12, 12)) if hess is None else hess)
+    elif len(inner):
         X = [x[ab[inner, 0]], x[ab[inner, 1]], x[opp[inner, 0]], x[opp[inner, 1]]]
         t, g, H = _composed_angle(X, None, order)
         psi[inner] = 0.5 * t
@@ -366,6 +372,7 @@ class FaceSFF:
             alpha = np.where(slot_ic >= 0, psi_ic[np.maximum(slot_ic, 0), side], alpha)
         tan = np.tan(alpha)
         self.h, self.tan, self.alpha = h, tan, alpha
+        self._x, self._tris = np.ascontiguousarray(x, dtype=np.float64), tris
         self.II = -2.0 * h * tan
         self._fe, self._side = fe, side
         if order < 1:
@@ -401,6 +408,14 @@ class FaceSFF:
     def altitude_part(self, c: np.ndarray) -> np.ndarray:
         """(m, 9, 9) −2 Σ_i c_i tan α_i ∇²h_i over the face's corners (part of Σ_i c_i ∇²II_i)."""
         return self._h_contract(-2.0 * c * self.tan)
+
+    def plus_altitude_part(self, base: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """(m, 9, 9) base + `altitude_part(c)` (a new array; one compiled pass where numba is)."""
+        if kernels.AVAILABLE:
+            out = np.empty_like(base)
+            kernels.altitude_hessian(self._x, self._tris, -2.0 * c * self.tan, base, out)
+            return out
+        return base + self.altitude_part(c)
 
     def angle_weights(self, c: np.ndarray) -> np.ndarray:
         """(m, 3) b_i = −2 c_i h_i sec²α_i: the part of Σ_i c_i ∇²II_i left is Σ_i b_i ∇²ψ_i."""

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 
 from pipeline.sim.fem import shape_gradients
 from pipeline.sim.solver import diagonal_positions
-from pipeline.sim.shell import bending
+from pipeline.sim.shell import bending, kernels
 from pipeline.sim.shell.membrane import (deformation_gradient, green_strain, linearized_strain, membrane_terms,
                                          second_piola)
 from pipeline.geometry import vertex_normals
@@ -124,9 +124,15 @@ class ScatterPattern:
     def assemble(self, Ke: np.ndarray, extra: tuple | None = None) -> sp.csr_matrix:
         """CSR sum of (m, d, d) element matrices, plus `extra` = (matrices, their data positions) when
         given (summed in a fixed order: deterministic)."""
-        data = np.bincount(self.positions.ravel(), weights=Ke.ravel(), minlength=self.nnz)
-        if extra is not None:
-            data += np.bincount(extra[1].ravel(), weights=extra[0].ravel(), minlength=self.nnz)
+        if kernels.AVAILABLE:
+            empty_i, empty_f = np.zeros(0, self.positions.dtype), np.zeros(0)
+            data = kernels.scatter(self.nnz, self.positions.ravel(), np.ravel(Ke),
+                                   empty_i if extra is None else extra[1].ravel(),
+                                   empty_f if extra is None else np.ravel(extra[0]), extra is not None)
+        else:
+            data = np.bincount(self.positions.ravel(), weights=Ke.ravel(), minlength=self.nnz)
+            if extra is not None:
+                data += np.bincount(extra[1].ravel(), weights=extra[0].ravel(), minlength=self.nnz)
         return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n_dofs, self.n_dofs))
 
 
@@ -321,7 +327,7 @@ class ShellEnergy:
         if mode == "gauss-newton":
             Hm = project_psd(Hm)
         else:
-            Hm = Hm + sff.altitude_part(w)
+            Hm = sff.plus_altitude_part(Hm, w)
             b = sff.angle_weights(w)
             if mode == "eigen":
                 H += sff.angle_part_embedded(b)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.sim.shell import kernels
+
 
 def deformation_gradient(x: np.ndarray, tris: np.ndarray, grad: np.ndarray) -> np.ndarray:
     """(m, 3, 2) F of (n, 3) positions, (m, 3) triangles and (m, 3, 2) rest shape gradients (1/m)."""
@@ -52,6 +54,15 @@ def membrane_terms(x: np.ndarray, tris: np.ndarray, grad: np.ndarray, area: np.n
     thickness: (m,) m; D: (m, 3, 3) Pa plane-stress law in the sheet frame; stress: (m, 3) Pa
     Voigt, the stress of the Hessian's geometric stiffness g_iᵀ S g_j (None: S at x, the exact
     Hessian)."""
+    if kernels.AVAILABLE:
+        m = len(tris)
+        energy = np.empty(m)
+        g = np.empty((m, 9)) if order >= 1 else np.empty((1, 9))
+        H = np.empty((m, 9, 9)) if order >= 2 else np.empty((1, 9, 9))
+        S_geo = np.zeros((1, 3)) if stress is None else np.ascontiguousarray(stress, dtype=np.float64)
+        kernels.membrane(np.ascontiguousarray(x, dtype=np.float64), tris, grad, area, thickness,
+                         np.ascontiguousarray(D), order, S_geo, stress is not None, energy, g, H)
+        return energy, g if order >= 1 else None, H if order >= 2 else None
     F = deformation_gradient(x, tris, grad)
     eps = green_strain(F)
     S = second_piola(eps, D)

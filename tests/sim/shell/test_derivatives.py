@@ -1,12 +1,13 @@
 """The analytic gradient and Hessian against central finite differences of the energy (and of the
 analytic gradient), for the membrane, the bending and the total, at random non-flat states with
-free boundary edges and clamped edges; the projected Hessians are PSD; evaluation is deterministic."""
+free boundary edges and clamped edges, on the compiled element pass and on numpy's; the projected
+Hessians are PSD; evaluation is deterministic."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.sim.shell import bending
+from pipeline.sim.shell import bending, kernels
 from pipeline.sim.shell.energy import ShellEnergy
 from tests.sim.shell.cases import E, NU, mesh_of
 from pipeline.sim.fem import plane_stress_matrix
@@ -72,9 +73,14 @@ def relative_error(a, b):
 CASES = [("membrane",), ("bending",), ("membrane", "bending")]
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "numpy"])
 @pytest.mark.parametrize("clamp, tilted", [(False, False), (True, False), (True, True), ("box", False), ("box", True)])
 @pytest.mark.parametrize("terms", CASES)
-def test_gradient_and_hessian_match_finite_differences(terms, clamp, tilted):
+def test_gradient_and_hessian_match_finite_differences(terms, clamp, tilted, compiled, monkeypatch):
+    """On both element passes: the compiled kernels (pipeline.sim.shell.kernels) and numpy's."""
+    if compiled and not kernels.AVAILABLE:
+        pytest.skip("numba is not installed (the `fast` extra)")
+    monkeypatch.setattr(kernels, "AVAILABLE", compiled)
     energy = small_energy(clamp, tilted)
     rng = np.random.default_rng(7)
     q = random_state(energy, rng)

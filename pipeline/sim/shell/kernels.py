@@ -1,0 +1,396 @@
+"""Compiled kernels of the shell's element pass (numba, the optional `fast` extra): the interior
+edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over the edge stencils, the
+membrane's energy, gradient and Hessian per face, the altitudes' part of the bending Hessian, and
+the scatter of element matrices into the Hessian's CSR data.
+
+Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
+stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
+face keeps its small matrices in cache. Measured at 10k triangles on this project's 2-core machine,
+numpy then numba: the edges' angles with their Hessians 204 → 23 ms, the membrane 23 → 3 ms, the
+altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exact Hessian 161 → 77 ms
+(README "Performance").
+
+The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
+face normals in `bending._composed_angle`, `bending._altitudes`' contraction, `membrane.
+membrane_terms`), term by term, but sum in other orders (a loop where numpy's matmul calls BLAS), so
+their numbers agree with numpy's to round-off, not bit for bit; the tests compare the two
+(tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The scatter sums
+each data entry's contributions in the order `np.bincount` does (element by element, face part then
+edge part added), so it gives numpy's bytes exactly.
+
+Without numba (`AVAILABLE` False) the numpy code runs; the bytes of a simulation then differ at
+round-off from a run with it, as they do between CHOLMOD and SuperLU.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # the optional `fast` extra is not installed: the numpy formulation runs
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+def _njit(f):
+    return numba.njit(cache=True, nogil=True)(f) if AVAILABLE else f
+
+
+def _inline(f):
+    """A helper of the kernels, inlined into them by numba (a call per 3 × 3 block costs more than
+    its arithmetic)."""
+    return numba.njit(inline="always")(f) if AVAILABLE else f
+
+
+@_inline
+def _cross_add(H, j, l, coef, g):  # noqa: E741
+    """H[3j:3j+3, 3l:3l+3] += coef [g]× (the cross-product matrix of g)."""
+    if coef == 0.0:
+        return
+    r, c = 3 * j, 3 * l
+    H[r + 0, c + 1] -= coef * g[2]
+    H[r + 0, c + 2] += coef * g[1]
+    H[r + 1, c + 0] += coef * g[2]
+    H[r + 1, c + 2] -= coef * g[0]
+    H[r + 2, c + 0] -= coef * g[1]
+    H[r + 2, c + 1] += coef * g[0]
+
+
+@_inline
+def _cross_rows(J, row, p, q, pc, qc):
+    """J[row:row+3, 3j:3j+3] = pc[j] (−[q]×) + qc[j] [p]× for the blocks j of pc: the Jacobian of
+    p × q with p = Σ pc[j] x_j, q = Σ qc[j] x_j."""
+    for j in range(pc.shape[0]):
+        a, b = pc[j], qc[j]
+        c = 3 * j
+        # −a [q]× + b [p]×
+        J[row + 0, c + 0] = 0.0
+        J[row + 0, c + 1] = a * q[2] - b * p[2]
+        J[row + 0, c + 2] = -a * q[1] + b * p[1]
+        J[row + 1, c + 0] = -a * q[2] + b * p[2]
+        J[row + 1, c + 1] = 0.0
+        J[row + 1, c + 2] = a * q[0] - b * p[0]
+        J[row + 2, c + 0] = a * q[1] - b * p[1]
+        J[row + 2, c + 1] = -a * q[0] + b * p[0]
+        J[row + 2, c + 2] = 0.0
+
+
+@_njit
+def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad, hess):
+    """For the k interior edges (a, b, across side 0, across side 1) of positions x (n, 3): ψ = θ/2
+    into psi[rows[i]], and for order ≥ 1 its gradient into grad[rows[i]] (12) and for order 2 its
+    Hessian into hess[rows[i]] (12, 12) over the stencil (a, b, o0, o1); θ = Θ(v, w, x_b − x_a) with
+    v = (x_a − x_o0) × (x_b − x_o0), w = (x_b − x_o1) × (x_a − x_o1) (bending's module docstring)."""
+    k = a_idx.shape[0]
+    vp = np.array([1.0, 0.0, -1.0, 0.0])
+    vq = np.array([0.0, 1.0, -1.0, 0.0])
+    wp = np.array([0.0, 1.0, 0.0, -1.0])
+    wq = np.array([1.0, 0.0, 0.0, -1.0])
+    lo = np.array([0, 0, 0, 3])
+    hi = np.array([9, 9, 3, 6])
+    p1 = np.empty(3)
+    q1 = np.empty(3)
+    p2 = np.empty(3)
+    q2 = np.empty(3)
+    v = np.empty(3)
+    w = np.empty(3)
+    a = np.empty(3)
+    vxw = np.empty(3)
+    dS = np.empty(9)
+    dC = np.empty(9)
+    g9 = np.empty(9)
+    H9 = np.empty((9, 9))
+    J = np.zeros((9, 12))
+    T = np.empty((9, 12))
+    Hl = np.empty((12, 12))
+    gv = np.empty(3)
+    gw = np.empty(3)
+    for i_e in range(k):
+        e = rows[i_e]
+        ia, ib, i0, i1 = a_idx[i_e], b_idx[i_e], o0_idx[i_e], o1_idx[i_e]
+        for c in range(3):
+            p1[c] = x[ia, c] - x[i0, c]
+            q1[c] = x[ib, c] - x[i0, c]
+            p2[c] = x[ib, c] - x[i1, c]
+            q2[c] = x[ia, c] - x[i1, c]
+            a[c] = x[ib, c] - x[ia, c]
+        v[0] = p1[1] * q1[2] - p1[2] * q1[1]
+        v[1] = p1[2] * q1[0] - p1[0] * q1[2]
+        v[2] = p1[0] * q1[1] - p1[1] * q1[0]
+        w[0] = p2[1] * q2[2] - p2[2] * q2[1]
+        w[1] = p2[2] * q2[0] - p2[0] * q2[2]
+        w[2] = p2[0] * q2[1] - p2[1] * q2[0]
+        vxw[0] = v[1] * w[2] - v[2] * w[1]
+        vxw[1] = v[2] * w[0] - v[0] * w[2]
+        vxw[2] = v[0] * w[1] - v[1] * w[0]
+        S = vxw[0] * a[0] + vxw[1] * a[1] + vxw[2] * a[2]
+        la = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+        vw = v[0] * w[0] + v[1] * w[1] + v[2] * w[2]
+        C = vw * la
+        psi[e] = 0.5 * np.arctan2(S, C)
+        if order < 1:
+            continue
+        # ∇S = [w × a, a × v, v × w], ∇C = [w |a|, v |a|, (v·w) â] over (v, w, a)
+        dS[0] = w[1] * a[2] - w[2] * a[1]
+        dS[1] = w[2] * a[0] - w[0] * a[2]
+        dS[2] = w[0] * a[1] - w[1] * a[0]
+        dS[3] = a[1] * v[2] - a[2] * v[1]
+        dS[4] = a[2] * v[0] - a[0] * v[2]
+        dS[5] = a[0] * v[1] - a[1] * v[0]
+        for c in range(3):
+            dS[6 + c] = vxw[c]
+            dC[c] = w[c] * la
+            dC[3 + c] = v[c] * la
+            dC[6 + c] = vw * (a[c] / la)
+        r2 = S * S + C * C
+        for i in range(9):
+            g9[i] = (C * dS[i] - S * dC[i]) / r2
+        _cross_rows(J, 0, p1, q1, vp, vq)
+        _cross_rows(J, 3, p2, q2, wp, wq)
+        for r in range(3):
+            for c in range(12):
+                J[6 + r, c] = 0.0
+            J[6 + r, r] = -1.0
+            J[6 + r, 3 + r] = 1.0
+        for j in range(12):
+            s = 0.0
+            for i in range(9):
+                s += g9[i] * J[i, j]
+            grad[e, j] = 0.5 * s
+        if order < 2:
+            continue
+        # H9 = p (∇S∇Cᵀ + ∇C∇Sᵀ) − c (∇S∇Sᵀ − ∇C∇Cᵀ) + the block-sparse (C ∇²S − S ∇²C)/r²
+        r4 = r2 * r2
+        pp, cc = (S * S - C * C) / r4, 2.0 * S * C / r4
+        for i in range(9):
+            for j in range(9):
+                H9[i, j] = pp * (dS[i] * dC[j] + dC[i] * dS[j]) - cc * (dS[i] * dS[j] - dC[i] * dC[j])
+        cs, sc = C / r2, S / r2
+        ah0, ah1, ah2 = a[0] / la, a[1] / la, a[2] / la
+        ah = (ah0, ah1, ah2)
+        # (v, w) block: −[a cs]× − sc |a| I, and its transpose in (w, v)
+        for c in range(3):
+            gv[c] = a[c] * cs
+        _cross_add(H9, 0, 1, -1.0, gv)
+        _cross_add(H9, 1, 0, 1.0, gv)
+        for c in range(3):
+            H9[c, 3 + c] -= sc * la
+            H9[3 + c, c] -= sc * la
+        # (v, a) block: [w cs]× − (w sc) âᵀ; (w, a) block: −[v cs]× − (v sc) âᵀ; their transposes
+        for c in range(3):
+            gv[c] = w[c] * cs
+            gw[c] = v[c] * cs
+        _cross_add(H9, 0, 2, 1.0, gv)
+        _cross_add(H9, 2, 0, -1.0, gv)
+        _cross_add(H9, 1, 2, -1.0, gw)
+        _cross_add(H9, 2, 1, 1.0, gw)
+        for r in range(3):
+            for c in range(3):
+                t_v = w[r] * sc * ah[c]
+                t_w = v[r] * sc * ah[c]
+                H9[r, 6 + c] -= t_v
+                H9[6 + c, r] -= t_v
+                H9[3 + r, 6 + c] -= t_w
+                H9[6 + c, 3 + r] -= t_w
+        f = sc * vw / la
+        for r in range(3):
+            for c in range(3):
+                H9[6 + r, 6 + c] -= f * ((1.0 if r == c else 0.0) - ah[r] * ah[c])
+        # Jᵀ H9 J, then the normals' second derivatives Σ_c g_c ∇²v_c and Σ_c g_c ∇²w_c
+        # J's column block j is zero outside rows lo[j]:hi[j] (x_o0 moves v alone, x_o1 w alone)
+        for i in range(9):
+            for j in range(12):
+                s = 0.0
+                for l in range(lo[j // 3], hi[j // 3]):  # noqa: E741
+                    s += H9[i, l] * J[l, j]
+                T[i, j] = s
+        for i in range(12):
+            for j in range(i, 12):
+                s = 0.0
+                for l in range(lo[i // 3], hi[i // 3]):  # noqa: E741
+                    s += J[l, i] * T[l, j]
+                Hl[i, j] = s
+                Hl[j, i] = s
+        for c in range(3):
+            gv[c] = g9[c]
+            gw[c] = g9[3 + c]
+        for j in range(4):
+            for l in range(4):  # noqa: E741
+                _cross_add(Hl, j, l, vp[l] * vq[j] - vp[j] * vq[l], gv)
+                _cross_add(Hl, j, l, wp[l] * wq[j] - wp[j] * wq[l], gw)
+        for i in range(12):
+            for j in range(12):
+                hess[e, i, j] = 0.5 * Hl[i, j]
+
+
+@_njit
+def _scatter_into(data, positions, values):
+    for i in range(positions.shape[0]):
+        data[positions[i]] += values[i]
+
+
+@_njit
+def scatter(nnz, positions, values, extra_positions, extra_values, with_extra):
+    """CSR data (nnz,) of the element matrices `values` at their data `positions` (flat, the same
+    length), plus (`with_extra`) the second set summed apart and added: np.bincount's sums."""
+    data = np.zeros(nnz)
+    _scatter_into(data, positions, values)
+    if with_extra:
+        extra = np.zeros(nnz)
+        _scatter_into(extra, extra_positions, extra_values)
+        for i in range(nnz):
+            data[i] += extra[i]
+    return data
+
+
+@_njit
+def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energy, g, H):
+    """`membrane.membrane_terms` per face into energy (m,), g (m, 9) (order ≥ 1) and H (m, 9, 9)
+    (order 2; the geometric stiffness from `stress` (m, 3) where has_stress, else from S)."""
+    m = tris.shape[0]
+    F = np.empty((3, 2))
+    B = np.empty((3, 9))
+    DB = np.empty((3, 9))
+    for f in range(m):
+        for c in range(3):
+            for a in range(2):
+                F[c, a] = (x[tris[f, 0], c] * grad[f, 0, a] + x[tris[f, 1], c] * grad[f, 1, a]
+                           + x[tris[f, 2], c] * grad[f, 2, a])
+        c00 = F[0, 0] * F[0, 0] + F[1, 0] * F[1, 0] + F[2, 0] * F[2, 0]
+        c11 = F[0, 1] * F[0, 1] + F[1, 1] * F[1, 1] + F[2, 1] * F[2, 1]
+        c01 = F[0, 0] * F[0, 1] + F[1, 0] * F[1, 1] + F[2, 0] * F[2, 1]
+        e0, e1, e2 = 0.5 * (c00 - 1.0), 0.5 * (c11 - 1.0), c01
+        s0 = D[f, 0, 0] * e0 + D[f, 0, 1] * e1 + D[f, 0, 2] * e2
+        s1 = D[f, 1, 0] * e0 + D[f, 1, 1] * e1 + D[f, 1, 2] * e2
+        s2 = D[f, 2, 0] * e0 + D[f, 2, 1] * e1 + D[f, 2, 2] * e2
+        w = area[f] * thickness[f]
+        energy[f] = 0.5 * w * (e0 * s0 + e1 * s1 + e2 * s2)
+        if order < 1:
+            continue
+        for c in range(3):  # ∂W/∂x_i = A t F S g_i
+            fs0 = F[c, 0] * s0 + F[c, 1] * s2
+            fs1 = F[c, 0] * s2 + F[c, 1] * s1
+            for i in range(3):
+                g[f, 3 * i + c] = (fs0 * grad[f, i, 0] + fs1 * grad[f, i, 1]) * w
+        if order < 2:
+            continue
+        for i in range(3):  # B = ∂ε/∂x (strain, 3 i + c)
+            g0, g1 = grad[f, i, 0], grad[f, i, 1]
+            for c in range(3):
+                B[0, 3 * i + c] = g0 * F[c, 0]
+                B[1, 3 * i + c] = g1 * F[c, 1]
+                B[2, 3 * i + c] = g1 * F[c, 0] + g0 * F[c, 1]
+        for r in range(3):
+            for j in range(9):
+                DB[r, j] = D[f, r, 0] * B[0, j] + D[f, r, 1] * B[1, j] + D[f, r, 2] * B[2, j]
+        if has_stress:
+            t0, t1, t2 = stress[f, 0], stress[f, 1], stress[f, 2]
+        else:
+            t0, t1, t2 = s0, s1, s2
+        for i in range(9):
+            for j in range(9):
+                H[f, i, j] = (B[0, i] * DB[0, j] + B[1, i] * DB[1, j] + B[2, i] * DB[2, j]) * w
+        for i in range(3):  # + (g_iᵀ S g_j) I₃
+            for j in range(3):
+                geo = (grad[f, i, 0] * (t0 * grad[f, j, 0] + t2 * grad[f, j, 1])
+                       + grad[f, i, 1] * (t2 * grad[f, j, 0] + t1 * grad[f, j, 1])) * w
+                for c in range(3):
+                    H[f, 3 * i + c, 3 * j + c] += geo
+
+
+@_njit
+def altitude_hessian(x, tris, coef, base, out):
+    """out (m, 9, 9) = base + Σ_i coef_i ∇²h_i over each face's corners, h_i = |n| / L_i the
+    altitudes (`bending._altitudes`' contraction, the same terms: ∇²h_i = ∇²N/L − (∇N∇Lᵀ +
+    ∇L∇Nᵀ)/L² + 2N ∇L∇Lᵀ/L³ − N ∇²L/L², ∇²N = Jnᵀ(I − n̂n̂ᵀ)Jn/N + Σ_c n̂_c ∇²n_c)."""
+    m = tris.shape[0]
+    pc = np.array([-1.0, 1.0, 0.0])
+    qc = np.array([-1.0, 0.0, 1.0])
+    P = np.empty((3, 3))
+    p = np.empty(3)
+    q = np.empty(3)
+    n = np.empty(3)
+    Jn = np.empty((3, 9))
+    PJ = np.empty((3, 9))
+    dN = np.empty(9)
+    dLc = np.empty(9)
+    dL = np.zeros((3, 9))
+    u = np.empty((3, 3))
+    L = np.empty(3)
+    g = np.empty(3)
+    H = np.empty((9, 9))
+    for f in range(m):
+        for i in range(3):
+            for c in range(3):
+                P[i, c] = x[tris[f, i], c]
+        for c in range(3):
+            p[c] = P[1, c] - P[0, c]
+            q[c] = P[2, c] - P[0, c]
+        n[0] = p[1] * q[2] - p[2] * q[1]
+        n[1] = p[2] * q[0] - p[0] * q[2]
+        n[2] = p[0] * q[1] - p[1] * q[0]
+        N = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        for c in range(3):
+            n[c] /= N  # n̂ from here on
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            s = 0.0
+            for c in range(3):
+                u[i, c] = P[k, c] - P[j, c]
+                s += u[i, c] * u[i, c]
+            L[i] = np.sqrt(s)
+            for c in range(3):
+                u[i, c] /= L[i]
+        _cross_rows(Jn, 0, p, q, pc, qc)
+        for j in range(9):
+            dN[j] = n[0] * Jn[0, j] + n[1] * Jn[1, j] + n[2] * Jn[2, j]
+        for i in range(3):
+            j, k = 3 * ((i + 1) % 3), 3 * ((i + 2) % 3)
+            for c in range(9):
+                dL[i, c] = 0.0
+            for c in range(3):
+                dL[i, j + c] = -u[i, c]
+                dL[i, k + c] = u[i, c]
+        scl = 0.0
+        for i in range(3):
+            scl += coef[f, i] / L[i]
+        # Jnᵀ (I − n̂n̂ᵀ) Jn · Σ cᵢ/Lᵢ / N
+        for r in range(3):
+            for j in range(9):
+                PJ[r, j] = (Jn[r, j] - n[r] * dN[j]) * (scl / N)
+        for i in range(9):
+            for j in range(9):
+                H[i, j] = Jn[0, i] * PJ[0, j] + Jn[1, i] * PJ[1, j] + Jn[2, i] * PJ[2, j]
+        for c in range(3):
+            g[c] = n[c] * scl
+        for j in range(3):
+            for l in range(3):  # noqa: E741
+                _cross_add(H, j, l, pc[l] * qc[j] - pc[j] * qc[l], g)
+        # −Σ cᵢ/Lᵢ² (∇N∇Lᵢᵀ + ∇Lᵢ∇Nᵀ): one rank-2 term with the vector Σ (−cᵢ/Lᵢ²) ∇Lᵢ
+        for a in range(9):
+            dLc[a] = 0.0
+        for i in range(3):
+            kc = -coef[f, i] / (L[i] * L[i])
+            for a in range(9):
+                dLc[a] += kc * dL[i, a]
+        for a in range(9):
+            for b in range(9):
+                H[a, b] += dN[a] * dLc[b] + dLc[a] * dN[b]
+        for i in range(3):
+            # 2N cᵢ/Lᵢ³ ∇Lᵢ∇Lᵢᵀ − N cᵢ/Lᵢ² ∇²Lᵢ on the blocks of edge i's ends j, k (∇Lᵢ = ∓uᵢ there)
+            j, k = 3 * ((i + 1) % 3), 3 * ((i + 2) % 3)
+            kd = 2.0 * N * coef[f, i] / (L[i] * L[i] * L[i])
+            pe = N * coef[f, i] / (L[i] * L[i] * L[i])
+            for r in range(3):
+                for c in range(3):
+                    uu = u[i, r] * u[i, c]
+                    v = ((1.0 if r == c else 0.0) - uu) * pe
+                    d = kd * uu
+                    H[j + r, j + c] += d - v
+                    H[k + r, k + c] += d - v
+                    H[j + r, k + c] += v - d
+                    H[k + r, j + c] += v - d
+        for a in range(9):
+            for b in range(9):
+                out[f, a, b] = base[f, a, b] + H[a, b]

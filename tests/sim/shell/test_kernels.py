@@ -1,0 +1,121 @@
+"""The compiled element pass (pipeline.sim.shell.kernels, numba) against the numpy formulation it
+replaces, which stays the reference (and runs where numba is not installed): the same energies,
+gradients and Hessians to round-off on bent, stretched states with free, clamped and box-clamped
+edges and a cut sheet, every projection, a given mixed stress; the scatter is np.bincount's bytes.
+The finite-difference checks (test_derivatives.py) run on both passes."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.sim.fem import plane_stress_matrix
+from pipeline.sim.shell import bending, kernels
+from pipeline.sim.shell.energy import ShellEnergy
+from pipeline.sim.shell.membrane import membrane_terms
+from tests.sim.shell.cases import E, NU, mesh_of
+from tests.sim.shell.test_derivatives import random_state, small_energy
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed (the `fast` extra)")
+
+# Round-off of the two summation orders: entries are sums of up to ~10⁴-fold cancelling products,
+# so the bound is relative to the largest entry of the array compared.
+RTOL = 1e-11
+
+
+def both(monkeypatch, f):
+    """f() with the compiled kernels, then with numpy alone."""
+    monkeypatch.setattr(kernels, "AVAILABLE", True)
+    compiled = f()
+    monkeypatch.setattr(kernels, "AVAILABLE", False)
+    return compiled, f()
+
+
+def assert_close(a, b, rtol=RTOL):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    scale = np.abs(b).max()
+    assert scale > 0.0
+    assert np.abs(a - b).max() <= rtol * scale, (np.abs(a - b).max(), scale)
+
+
+def cut_energy() -> ShellEnergy:
+    """A jittered sheet with a slit: the faces above and below a line share no vertex along it (the
+    crack's two sides are boundary edges inside the sheet), as a break leaves it."""
+    mesh = mesh_of("jittered", 0.04, 0.03, 6, seed=3)
+    rest, tris = mesh.rest.copy(), mesh.tris.copy()
+    centroid = rest[tris].mean(axis=1)
+    on_line = np.abs(rest[:, 1] - np.median(rest[:, 1])) < 1e-3
+    assert on_line.any()
+    above = centroid[:, 1] > np.median(rest[:, 1])
+    copies = np.flatnonzero(on_line & (rest[:, 0] < 0.02))
+    new_index = np.full(len(rest), -1)
+    new_index[copies] = len(rest) + np.arange(len(copies))
+    rest = np.vstack([rest, rest[copies]])
+    moved = np.where(above[:, None] & (new_index[tris] >= 0), new_index[tris], tris)
+    energy = ShellEnergy(rest, moved, plane_stress_matrix(E, NU), 1e-4)
+    uncut = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, NU), 1e-4)
+    assert energy.topology.boundary.sum() > uncut.topology.boundary.sum()  # the slit's sides
+    return energy
+
+
+ENERGIES = {"free": lambda: small_energy(False), "clamped": lambda: small_energy(True, True),
+            "box": lambda: small_energy("box", True), "cut": cut_energy}
+
+
+@pytest.mark.parametrize("project", [False, True, "eigen"])
+@pytest.mark.parametrize("case", sorted(ENERGIES))
+def test_the_compiled_pass_gives_the_numpy_numbers(monkeypatch, case, project):
+    energy = ENERGIES[case]()
+    q = random_state(energy, np.random.default_rng(4), bend=5.0)
+    for order in (0, 1, 2):
+        got, want = both(monkeypatch, lambda: energy.evaluate(q, order, project=project))
+        assert got.parts["membrane"] == pytest.approx(want.parts["membrane"], rel=1e-13)
+        assert got.parts["bending"] == pytest.approx(want.parts["bending"], rel=1e-13)
+        if order >= 1:
+            assert_close(got.grad, want.grad)
+        if order == 2:
+            assert np.array_equal(got.hess.indptr, want.hess.indptr)
+            assert np.array_equal(got.hess.indices, want.hess.indices)
+            assert_close(got.hess.data, want.hess.data)
+    if project is False:  # Newton's fallback and a mixed stress
+        stress = np.random.default_rng(5).normal(scale=1e6, size=(len(energy.tris), 3))
+        got, want = both(monkeypatch, lambda: energy.evaluate(q, 2, project=False, fallback=True, stress=stress))
+        assert_close(got.hess.data, want.hess.data)
+        assert_close(got.projected().data, want.projected().data)
+
+
+def test_each_kernel_gives_the_numpy_numbers(monkeypatch):
+    """Kernel by kernel, on a 10 × 10 grid sheet bent, stretched and perturbed."""
+    mesh = mesh_of("grid", 0.05, 0.05, 10)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(E, NU), 1e-4)
+    rng = np.random.default_rng(9)
+    x = random_state(energy, rng, bend=10.0)[:3 * energy.n_vertices].reshape(-1, 3)
+    top, none = energy.topology, np.zeros(energy.n_edges, dtype=bool)
+    for order in (0, 1, 2):
+        got, want = both(monkeypatch, lambda: bending.edge_angles(x, top, none, energy.directors, order))
+        for a, b in zip(got, want):
+            if b is not None:
+                assert_close(a, b)
+        stress = rng.normal(scale=1e6, size=(len(energy.tris), 3))
+        for s in (None, stress):
+            got, want = both(monkeypatch, lambda: membrane_terms(x, energy.tris, energy.grad, energy.area,
+                                                                 energy.thickness, energy.D, order, s))
+            for a, b in zip(got, want):
+                assert (a is None) == (b is None)
+                if b is not None:
+                    assert_close(a, b)
+    sff = bending.FaceSFF(x, np.zeros(energy.n_edges), energy.tris, top, none, energy.directors, 2)
+    c, base = rng.normal(size=(len(energy.tris), 3)), rng.normal(size=(len(energy.tris), 9, 9))
+    got, want = both(monkeypatch, lambda: sff.plus_altitude_part(base, c))
+    assert_close(got - base, want - base)
+
+
+def test_the_scatter_is_np_bincount_bit_for_bit(monkeypatch):
+    energy = small_energy("box")
+    q = random_state(energy, np.random.default_rng(6))
+    H = energy.element_terms(q, 2, project=False)[3]
+    assert H[1] is not None  # the edge part too
+    got, want = both(monkeypatch, lambda: energy._assemble(H))
+    assert got.data.tobytes() == want.data.tobytes()
+    got, want = both(monkeypatch, lambda: energy.pattern().assemble(H[0]))
+    assert got.data.tobytes() == want.data.tobytes()
