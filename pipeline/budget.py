@@ -9,6 +9,7 @@ predict a run's footprint to the megabyte.
 """
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from dataclasses import dataclass
@@ -42,6 +43,10 @@ SHELL_TEARING_BYTES_PER_NODE = 150_000
 SHELL_WORKER_BYTES_PER_NODE = 40_000
 # Interpreter, numpy, scipy, CHOLMOD and shapely loaded: about 80 MiB (150 MiB with Mitsuba).
 STAGE_BASE_BYTES = 160 * MIB
+# ... plus, for the shell where numba is installed, numba, llvmlite and the compiled element pass
+# (pipeline.sim.shell.kernels): peak RSS +68 MiB where they load from numba's cache, +123 MiB where
+# they compile (a fresh checkout's first run).
+SHELL_KERNELS_BYTES = 128 * MIB
 # Texture: tracemalloc peak of a texture set per texel of its crack grids (both sides together):
 # 20.5 B at 0.74 Mtexel, 18.2 B at 18.5 Mtexel; 32 B leaves room for the EXR encoder's buffers.
 TEXTURE_BYTES_PER_TEXEL = 32
@@ -95,13 +100,14 @@ def simulation_estimate(scene: Any) -> Estimate:
     if scene.simulation.mechanics != "shell":
         return Estimate("simulate", STAGE_BASE_BYTES + SIM_BYTES_PER_NODE * nodes, ("sheet.resolution",), what)
     per_node, keys = SHELL_BYTES_PER_NODE, ("sheet.resolution", "simulation.mechanics")
+    base = STAGE_BASE_BYTES + (SHELL_KERNELS_BYTES if importlib.util.find_spec("numba") is not None else 0)
     if scene.material.fracture_energy is not None:
         workers = worker_count()
         per_node, keys = (per_node + SHELL_TEARING_BYTES_PER_NODE + (workers - 1) * SHELL_WORKER_BYTES_PER_NODE,
                           keys + ("material.fracture_energy",))
         if workers > 1:
             what += f", {workers} trial workers (TEARSHEET_SIM_WORKERS)"
-    return Estimate("simulate", STAGE_BASE_BYTES + per_node * nodes, keys, what)
+    return Estimate("simulate", base + per_node * nodes, keys, what)
 
 
 def crack_length_bound(sheet: Any) -> float:
