@@ -115,6 +115,15 @@ def ground_for(height: float | None, thickness: float, mass: np.ndarray, gravity
 # every vertex pair of two primitives that touch in rest space (a cut's two coincident copies: at most
 # two edge lengths apart): primitives within about half a radius of each other are not tested.
 EXCLUSION = 2.5
+# A line search's continuous collision detection sweeps every node at most this many exclusion
+# radii (EXCLUSION × the longest rest edge); a longer Newton step starts its line search at the
+# length that reaches it. The broad phase's candidates grow with the swept volume: in `hand_tear`
+# at 10k triangles with contact a trial break's Newton step that moved a node 28 cm (the sheet is
+# 30 cm wide) swept 21.5M candidate pairs, 5.4 s to find and 10 s of CCD, and each barrier
+# evaluation of its line search went through them again (40 s of that frame's tear loop against
+# 4 s in the frames before); steps of 1–3 radii swept a median 580 pairs at 1.2k triangles, 3800 at
+# 10k. The line search cannot take such a step anyway: capped, those frames kept their bytes.
+MAX_SWEEP = 3.0
 
 
 def _unit_pair_force(dhat: float) -> float:
@@ -167,6 +176,7 @@ class SheetContact:
     mesh: object
     potential: object
     dhat: float
+    radius: float  # m: EXCLUSION × the longest rest edge, the rest-space radius of excluded pairs
     # (lo, hi, candidates) of the last `max_step`: the candidates of its swept boxes inflated by d̂/2,
     # which hold every pair closer than d̂ at any x between lo and hi (n, 3) (`_collisions`)
     swept: tuple | None = field(default=None, repr=False, compare=False)
@@ -198,7 +208,8 @@ class SheetContact:
         mesh.can_collide = ipctk.CollisionFilter(can_collide)
         g = max(float(np.linalg.norm(gravity)), 1.0)
         stiffness = CONTACT_STIFFNESS * float(np.mean(mass)) * g / _unit_pair_force(thickness)
-        return cls(mesh=mesh, potential=ipctk.BarrierPotential(thickness, stiffness), dhat=float(thickness))
+        return cls(mesh=mesh, potential=ipctk.BarrierPotential(thickness, stiffness), dhat=float(thickness),
+                   radius=EXCLUSION * edge)
 
     def _collisions(self, x: np.ndarray):
         import ipctk
@@ -231,16 +242,19 @@ class SheetContact:
 
     @CONTACT_TIME.timed
     def max_step(self, x: np.ndarray, dx: np.ndarray) -> float:
-        """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD)."""
+        """The largest α ≤ 1 with no contact on the straight path x → x + α dx (ipctk's CCD), and
+        with no node moved further than MAX_SWEEP × `radius`."""
         import ipctk
 
         # One broad phase per line search: the swept boxes inflated by d̂/2 give the CCD's candidates
         # and every active pair of the barrier terms at the points the line search tries (`swept`).
         # Additive CCD (Li et al. 2021): conservative like the default Tight-Inclusion CCD, and 150x
         # faster where a step does meet contact (0.04 against 5.8 s on the test's eight slowest steps).
-        end = x + dx
+        reach = float(np.sqrt(np.max(np.sum(dx * dx, axis=1), initial=0.0)))  # m: the farthest node's move
+        cap = min(1.0, MAX_SWEEP * self.radius / reach) if reach > 0.0 else 1.0
+        end = x + cap * dx
         X0, X1 = np.asfortranarray(x), np.asfortranarray(end)
         candidates = ipctk.Candidates()
         candidates.build(self.mesh, X0, X1, 0.5 * self.dhat, ipctk.LBVH())
         self.swept = (np.minimum(x, end), np.maximum(x, end), candidates)
-        return float(candidates.compute_collision_free_stepsize(self.mesh, X0, X1, 0.0, ipctk.AdditiveCCD()))
+        return cap * float(candidates.compute_collision_free_stepsize(self.mesh, X0, X1, 0.0, ipctk.AdditiveCCD()))

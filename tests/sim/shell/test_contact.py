@@ -172,6 +172,32 @@ def test_sheet_contact_weight_scale_and_no_step_passes_through():
     assert far.terms(_two_squares(2 * T)[1], 0)[0] == 0.0  # beyond d̂: no energy
 
 
+def test_a_line_search_sweeps_no_node_beyond_the_sweep_cap():
+    """A Newton step far longer than the contact's exclusion radius is cut to MAX_SWEEP radii before
+    the broad phase (its swept boxes, and so its candidates, stay that short), and contact inside
+    the cut path is still found: the upper square sent 1 m sideways goes MAX_SWEEP radii, sent 1 m
+    down through the lower one it stops before touching it."""
+    from pipeline.sim.shell.contact import MAX_SWEEP
+
+    contact, x = _two_squares(3.0 * T)
+    assert contact.radius == pytest.approx(2.5 * np.hypot(0.01, 0.01))
+    dx = np.zeros_like(x)
+    dx[4:, 0] = 1.0
+    alpha = contact.max_step(x, dx)
+    assert alpha == pytest.approx(MAX_SWEEP * contact.radius / 1.0, rel=1e-12)
+    lo, hi = contact.swept[:2]
+    assert (hi - lo).max() == pytest.approx(MAX_SWEEP * contact.radius, rel=1e-12)
+    dx = np.zeros_like(x)
+    dx[4:, 2] = -1.0
+    x_over = x.copy()
+    x_over[4:, :2] = x[:4, :2]  # right above the lower square, 3 d̂ up
+    alpha = contact.max_step(x_over, dx)
+    assert 0.0 < alpha < 3.0 * T
+    assert np.isfinite(contact.terms(x_over + alpha * dx, 0)[0])
+    small = np.full_like(x, 1e-4)
+    assert contact.max_step(x, small) == 1.0
+
+
 def test_barrier_terms_from_the_line_search_candidates_equal_a_fresh_broad_phase():
     """`max_step` keeps its swept candidates for the points the line search tries: at every point
     between x and x + dx the barrier's value, gradient and Hessian are those of a contact that runs
