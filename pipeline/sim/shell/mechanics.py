@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import importlib.util
 import time
+import weakref
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -377,6 +378,11 @@ class Rebuilds(ArrayCache):
 
     KEPT = 6
 
+    def __init__(self):
+        super().__init__()
+        # the kept energies whose trials were relaxed on workers (`_prime_recurring`)
+        self.relaxed_on_workers: weakref.WeakSet = weakref.WeakSet()
+
     def get(self, scene: Scene, mesh: Mesh, arrays: dict) -> tuple:
         """(energy, contact or None) of the sheet `mesh` with the anchors in `arrays`."""
         parts = (mesh.rest, mesh.tris, arrays["fixed"], arrays["fixed_load"], arrays["grip"])
@@ -696,8 +702,8 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
     each would have given (10 % of the shipped `hand_tear`'s trial iterations)."""
     def run(trial: _Trial):
         contact0 = CONTACT_TIME.seconds
-        value = _relax(scene, trial, iterations)
-        return trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0
+        value, patterns = trial.state.factorizer.analyses.recording(lambda: _relax(scene, trial, iterations))
+        return trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0, patterns
 
     shared = []  # per trial, the position in `unique` of the trial it is relaxed as
     unique = []
@@ -710,10 +716,26 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
     results, forked = forked_map(run, unique, worker_count())
     if forked:  # the workers' seconds in contact (CPU seconds: they ran side by side)
         CONTACT_TIME.seconds += sum(r[4] for r in results)
+        _prime_recurring(unique, [r[5] for r in results])
     for trial, i in zip(trials, shared):
         q, iterations_so_far, converged = results[i][:3]
         trial.q, trial.iterations, trial.converged = q.copy(), iterations_so_far, converged
     return [results[i][3] for i in shared]
+
+
+def _prime_recurring(trials: list, patterns: list) -> None:
+    """After a round on the trial workers: the CHOLMOD analyses a worker made for a trial whose cut
+    sheet was relaxed on workers in an earlier round too are made again here (`Analyses.prime`), so
+    that the workers of the rounds after inherit them. A frame without a break tries the cuts of
+    the frame before, so these recur frame after frame; a cut sheet's first round leaves its
+    analyses to the workers (a cut that does not recur costs no analysis in the stage)."""
+    for trial, built in zip(trials, patterns):  # a round's trials: a handful
+        rebuilds, energy = trial.state.rebuilds, trial.state.energy
+        if rebuilds is None:
+            continue
+        if energy in rebuilds.relaxed_on_workers:
+            trial.state.factorizer.analyses.prime(built)
+        rebuilds.relaxed_on_workers.add(energy)
 
 
 def _relaxed_state(trial: _Trial) -> ShellState:

@@ -190,16 +190,41 @@ class Analyses(ArrayCache):
     pattern without contact after contact ends; an analysis depends on the pattern alone, so a kept
     one is the one CHOLMOD would compute again (0.22–0.32 s at 10k triangles). A trial relaxed in a
     forked worker (pipeline.sim.shell.workers) reads the analyses kept here but keeps its own in
-    the worker, which ends with the round: there each trial analyses its pattern again."""
+    the worker, which ends with the round; with `recording` the patterns it analysed go back to
+    the stage, which analyses those of recurring trials itself (`prime`) for the workers of later
+    rounds to inherit."""
 
     KEPT = 8
+
+    def __init__(self):
+        super().__init__()
+        self.recorded: list | None = None  # while recording: (indptr, indices, mode) of every build
 
     def get(self, A: sp.csc_matrix, mode: str):
         """The symbolic analysis of A's pattern (A: CSC with sorted indices) in `mode`."""
         from sksparse.cholmod import analyze
 
-        return self.lookup((A.indptr, A.indices), lambda: analyze(A, ordering_method="nesdis", mode=mode),
-                           extra=(mode,))
+        def build():
+            if self.recorded is not None:
+                self.recorded.append((np.array(A.indptr), np.array(A.indices), mode))
+            return analyze(A, ordering_method="nesdis", mode=mode)
+
+        return self.lookup((A.indptr, A.indices), build, extra=(mode,))
+
+    def recording(self, fn: Callable[[], object]) -> tuple:
+        """(fn(), the patterns (indptr, indices, mode) this cache analysed while it ran)."""
+        self.recorded = []
+        try:
+            return fn(), self.recorded
+        finally:
+            self.recorded = None
+
+    def prime(self, patterns: list) -> None:
+        """Analyses (or keeps) each recorded pattern (indptr, indices, mode) here: an analysis depends
+        on the pattern alone, so it is the one the recording cache computed."""
+        for indptr, indices, mode in patterns:  # a trial's patterns: one, a few with contact
+            n = len(indptr) - 1
+            self.get(sp.csc_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n)), mode)
 
 
 class Factorizer:

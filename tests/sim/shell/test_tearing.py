@@ -254,20 +254,29 @@ def test_the_kept_analyses_and_cut_sheets_change_no_byte(monkeypatch):
 def test_the_trial_workers_change_no_byte(monkeypatch):
     """The shrunk hand_tear with its trial breaks relaxed on two worker processes
     (pipeline.sim.shell.workers) and on none: the same breaks, the same tear records (every trial's
-    release and iterations) and the same positions and triangles at every step, to the byte; and
-    the two-worker run did fork."""
+    release and iterations) and the same positions and triangles at every step, to the byte; the
+    two-worker run did fork, and the stage analysed the patterns of recurring trials for the
+    workers (`mechanics._prime_recurring`): a cut sheet relaxed on workers before had its patterns
+    analysed in the stage, and in a later round its worker analysed none."""
     from pipeline.cores import WORKERS_ENV_VAR
     from pipeline.sim.shell import mechanics as shell
     from pipeline.sim.shell import workers
 
-    forks = []
+    forks, rounds = [], []
 
     def counted(fn, items, n):
         results, forked = workers.forked_map(fn, items, n)
         forks.append(forked)
         return results, forked
 
+    prime = shell._prime_recurring
+
+    def recorded(trials, patterns):  # per trial: relaxed on workers before, patterns its worker analysed
+        rounds.extend((t.state.energy in t.state.rebuilds.relaxed_on_workers, len(p)) for t, p in zip(trials, patterns))
+        prime(trials, patterns)
+
     monkeypatch.setattr(shell, "forked_map", counted)
+    monkeypatch.setattr(shell, "_prime_recurring", recorded)
     runs = {}
     for n in (1, 2):
         monkeypatch.setenv(WORKERS_ENV_VAR, str(n))
@@ -276,6 +285,8 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
         assert any(forks) == (n > 1), n
     assert sum(len(s.report.breaks) for s in runs[1]) >= 2
     _assert_same_steps(runs[1], runs[2])
+    assert (True, 0) in rounds  # a recurring trial whose worker inherited the stage's analysis
+    assert any(seen and built > 0 for seen, built in rounds)  # primed: analysed in the stage
 
 
 @pytest.mark.slow
