@@ -44,6 +44,14 @@ def _inline(f):
 
 
 @_inline
+def _cross_into(out, o, p, q):
+    """out[o:o+3] = p × q."""
+    out[o] = p[1] * q[2] - p[2] * q[1]
+    out[o + 1] = p[2] * q[0] - p[0] * q[2]
+    out[o + 2] = p[0] * q[1] - p[1] * q[0]
+
+
+@_inline
 def _cross_add(H, j, l, coef, g):  # noqa: E741
     """H[3j:3j+3, 3l:3l+3] += coef [g]× (the cross-product matrix of g)."""
     if coef == 0.0:
@@ -115,15 +123,9 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
             p2[c] = x[ib, c] - x[i1, c]
             q2[c] = x[ia, c] - x[i1, c]
             a[c] = x[ib, c] - x[ia, c]
-        v[0] = p1[1] * q1[2] - p1[2] * q1[1]
-        v[1] = p1[2] * q1[0] - p1[0] * q1[2]
-        v[2] = p1[0] * q1[1] - p1[1] * q1[0]
-        w[0] = p2[1] * q2[2] - p2[2] * q2[1]
-        w[1] = p2[2] * q2[0] - p2[0] * q2[2]
-        w[2] = p2[0] * q2[1] - p2[1] * q2[0]
-        vxw[0] = v[1] * w[2] - v[2] * w[1]
-        vxw[1] = v[2] * w[0] - v[0] * w[2]
-        vxw[2] = v[0] * w[1] - v[1] * w[0]
+        _cross_into(v, 0, p1, q1)
+        _cross_into(w, 0, p2, q2)
+        _cross_into(vxw, 0, v, w)
         S = vxw[0] * a[0] + vxw[1] * a[1] + vxw[2] * a[2]
         la = np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
         vw = v[0] * w[0] + v[1] * w[1] + v[2] * w[2]
@@ -132,12 +134,8 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
         if order < 1:
             continue
         # ∇S = [w × a, a × v, v × w], ∇C = [w |a|, v |a|, (v·w) â] over (v, w, a)
-        dS[0] = w[1] * a[2] - w[2] * a[1]
-        dS[1] = w[2] * a[0] - w[0] * a[2]
-        dS[2] = w[0] * a[1] - w[1] * a[0]
-        dS[3] = a[1] * v[2] - a[2] * v[1]
-        dS[4] = a[2] * v[0] - a[0] * v[2]
-        dS[5] = a[0] * v[1] - a[1] * v[0]
+        _cross_into(dS, 0, w, a)
+        _cross_into(dS, 3, a, v)
         for c in range(3):
             dS[6 + c] = vxw[c]
             dC[c] = w[c] * la
@@ -327,9 +325,7 @@ def altitude_hessian(x, tris, coef, base, out):
         for c in range(3):
             p[c] = P[1, c] - P[0, c]
             q[c] = P[2, c] - P[0, c]
-        n[0] = p[1] * q[2] - p[2] * q[1]
-        n[1] = p[2] * q[0] - p[0] * q[2]
-        n[2] = p[0] * q[1] - p[1] * q[0]
+        _cross_into(n, 0, p, q)
         N = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         for c in range(3):
             n[c] /= N  # n̂ from here on
