@@ -304,11 +304,12 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['factorizations']:.0f} factorizations", flush=True)
     from .shell import bench_tear_frames
 
-    # hand_tear at its own resolution (quick), and at ≈ 10k and 50k triangles, with and without contact
+    # hand_tear at its own resolution (quick), and at ≈ 10k and 50k triangles, with and without contact;
+    # at 10k frames 2-6 (frames 5 and 6, the loading before the tear, relax the finalists longest)
     cases = ((30, False), (30, True)) if quick else ((30, False), (30, True), (87, False), (87, True), (194, False))
     results["tearing"] = []
     for res, contact in cases:
-        r = bench_tear_frames(res, contact, frames=6 if res < 50 and not quick else (2 if res > 100 else 3))
+        r = bench_tear_frames(res, contact, frames=3 if quick else (2 if res > 100 else 6))
         results["tearing"].append(r)
         print(f"tearing: {r['triangles']} triangles{' with contact' if contact else ''}: {r['total']:.2f} s/frame, "
               f"{r['trials']:.0f} trial breaks, {r['breaks']} breaks", flush=True)
