@@ -110,6 +110,9 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
     g9 = np.empty(9)
     H9 = np.empty((9, 9))
     J = np.zeros((9, 12))
+    for r in range(3):  # ∂a/∂x: −I on x_a, I on x_b, the same for every edge
+        J[6 + r, r] = -1.0
+        J[6 + r, 3 + r] = 1.0
     T = np.empty((9, 12))
     Hl = np.empty((12, 12))
     gv = np.empty(3)
@@ -146,11 +149,6 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
             g9[i] = (C * dS[i] - S * dC[i]) / r2
         _cross_rows(J, 0, p1, q1, vp, vq)
         _cross_rows(J, 3, p2, q2, wp, wq)
-        for r in range(3):
-            for c in range(12):
-                J[6 + r, c] = 0.0
-            J[6 + r, r] = -1.0
-            J[6 + r, 3 + r] = 1.0
         for j in range(12):
             s = 0.0
             for i in range(9):
@@ -343,9 +341,7 @@ def altitude_hessian(x, tris, coef, base, out):
             dN[j] = n[0] * Jn[0, j] + n[1] * Jn[1, j] + n[2] * Jn[2, j]
         for i in range(3):
             j, k = 3 * ((i + 1) % 3), 3 * ((i + 2) % 3)
-            for c in range(9):
-                dL[i, c] = 0.0
-            for c in range(3):
+            for c in range(3):  # the other entries of row i stay 0 (its ends are the same every face)
                 dL[i, j + c] = -u[i, c]
                 dL[i, k + c] = u[i, c]
         scl = 0.0
