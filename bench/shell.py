@@ -50,7 +50,8 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     breaks, the trials' relaxation iterations and seconds (the whole `fracture_energy` loop:
     cutting, relaxing, the criterion), the seconds in contact (ipctk: the contact mesh, barriers and
     collision detection, inside Newton and the tear loop; the trial workers' seconds added up), the
-    frame's seconds; medians over the frames, and the total of breaks; `workers`: the trial workers
+    frame's seconds; medians over the frames, the slowest frame's seconds (`slowest`: the median
+    hides the loading frames whose finalists relax longest), and the total of breaks; `workers`: the trial workers
     (pipeline.sim.shell.workers; TEARSHEET_SIM_WORKERS or the cores)."""
     from pipeline.cores import worker_count
 
@@ -70,20 +71,20 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
                                                                 "tearing", "newton", "contact_s", "total")}
     return {"resolution": resolution, "triangles": m, "contact": contact,
-            "workers": worker_count(), "frames": len(rows),
+            "workers": worker_count(), "frames": len(rows), "slowest": max(r["total"] for r in rows),
             "breaks": sum(r["breaks"] for r in rows), **med}
 
 
 def markdown_tear_rows(rows: list[dict]) -> list[str]:
     lines = ["", "## Tearing, per frame (scenes/hand_tear.toml; median frame)", "",
              "| triangles | contact | trial workers | Newton iterations | trial breaks | relaxation iterations | "
-             "tearing s | Newton s | contact s | frame s | breaks in all |",
-             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "tearing s | Newton s | contact s | frame s | slowest frame s | breaks in all |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['triangles']} | {'yes' if r['contact'] else 'no'} | {r['workers']} | "
                      f"{r['iterations']:.0f} | "
                      f"{r['trials']:.0f} | {r['relax_iterations']:.0f} | {r['tearing']:.2f} | {r['newton']:.2f} | "
-                     f"{r['contact_s']:.2f} | {r['total']:.2f} | {r['breaks']} |")
+                     f"{r['contact_s']:.2f} | {r['total']:.2f} | {r['slowest']:.2f} | {r['breaks']} |")
     return lines
 
 

@@ -88,6 +88,15 @@ LOOKAHEAD_FLOOR = 0.8
 SCREEN_FLOOR = 0.1
 # The turns off straight on that a crack tip's trial breaks also try (`_tear_candidates`).
 KINK_DEGREES = 30.0
+# A finalist's relaxation stops once it cannot release what the lookahead needs
+# (`HopelessBelow`): where its potential, less HOPELESS_SAFETY × the iterations Newton may still take
+# × the largest of its last HOPELESS_WINDOW decreases, stays above the potential at LOOKAHEAD_FLOOR ×
+# its need. Without the factor (the iterations left × the window's largest decrease) that estimate
+# was at least 0.27 × the decrease still to come, at every iteration of the finalists measured
+# (`hand_tear` at 10k triangles with contact, frames 5–8: 8 finalists, the least 0.27; the shipped
+# `hand_tear`: 78, the least 2.1; `trouser_test`: 110, the least 2.6), hence the factor 4.
+HOPELESS_SAFETY = 4.0
+HOPELESS_WINDOW = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -612,6 +621,34 @@ def _turned(d: np.ndarray, degrees: float) -> np.ndarray:
     return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
 
 
+@dataclass(frozen=True)
+class HopelessBelow:
+    """The stop rule of a finalist's relaxation (`minimize`'s `stop`): `target` (J) the potential at
+    which the trial would have released LOOKAHEAD_FLOOR × what it needs, `start` (J) its potential
+    when the relaxation begins. Newton lowers the potential step by step, by less and less once the
+    cut has opened; the rule estimates what is still to come as HOPELESS_SAFETY × (the iterations
+    Newton may still take) × (the largest of the last HOPELESS_WINDOW decreases) and stops where even
+    that leaves the potential above `target`: the trial can neither break nor start a lookahead,
+    so the tear loop keeps the sheet as the full relaxation would. What it released is then a lower
+    bound, and its record says `"stopped": true`."""
+
+    target: float
+    start: float
+
+    def rule(self) -> Callable[[float, int], bool]:
+        """A fresh stop function for one `minimize` call (it keeps the potentials it is shown)."""
+        values = [self.start]
+
+        def stop(value: float, remaining: int) -> bool:
+            values.append(value)
+            if len(values) <= HOPELESS_WINDOW:
+                return False
+            recent = max(a - b for a, b in zip(values[-HOPELESS_WINDOW - 1:-1], values[-HOPELESS_WINDOW:]))
+            return value - HOPELESS_SAFETY * remaining * max(recent, 0.0) > self.target
+
+        return stop
+
+
 @dataclass
 class _Trial:
     """A trial break of `_tear_by_energy`: the cut sheet with its inertia, terms and frame, its dofs q
@@ -627,6 +664,8 @@ class _Trial:
     length: float
     iterations: int = 0
     converged: bool = False  # Newton's last relaxation of it converged
+    hopeless: HopelessBelow | None = None  # the stop rule of its next relaxation
+    stopped: bool = False  # its last relaxation ended by that rule
 
 
 def _cut(scene: Scene, state: ShellState, k: int, inertia: Inertia | None, pose: tuple, brk: Break) -> _Trial | None:
@@ -667,9 +706,11 @@ def _relax(scene: Scene, trial: _Trial, iterations: int) -> float:
     the potential after them (J)."""
     sim = scene.simulation
     energy, fr = trial.state.energy, trial.frame
+    stop = trial.hopeless.rule() if trial.hopeless is not None else None
     result = minimize(energy, trial.q, fr.free, fr.f_total, trial.inertia, sim.newton_tolerance, iterations,
-                      float(np.sqrt(2.0 * energy.area.mean())), trial.state.factorizer, trial.terms)
+                      float(np.sqrt(2.0 * energy.area.mean())), trial.state.factorizer, trial.terms, stop=stop)
     trial.q, trial.iterations, trial.converged = result.q, trial.iterations + result.iterations, result.converged
+    trial.stopped = result.stopped
     return result.value
 
 
@@ -688,7 +729,8 @@ def _relaxation_inputs(trial: _Trial) -> list:
 def _relaxes_alike(a: _Trial, b: _Trial) -> bool:
     """Whether relaxing trial b is the computation relaxing a is: the same energy (the remesher cut
     both candidates alike, so Rebuilds handed both one cut sheet's energy) and the same arrays."""
-    if a.state.energy is not b.state.energy or (a.iterations, a.converged) != (b.iterations, b.converged):
+    if (a.state.energy is not b.state.energy
+            or (a.iterations, a.converged, a.hopeless) != (b.iterations, b.converged, b.hopeless)):
         return False
     inputs_a, inputs_b = _relaxation_inputs(a), _relaxation_inputs(b)
     return len(inputs_a) == len(inputs_b) and all(np.array_equal(u, w) for u, w in zip(inputs_a, inputs_b))
@@ -703,7 +745,8 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
     def run(trial: _Trial):
         contact0 = CONTACT_TIME.seconds
         value, patterns = trial.state.factorizer.analyses.recording(lambda: _relax(scene, trial, iterations))
-        return trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0, patterns
+        return (trial.q, trial.iterations, trial.converged, value, CONTACT_TIME.seconds - contact0, patterns,
+                trial.stopped)
 
     shared = []  # per trial, the position in `unique` of the trial it is relaxed as
     unique = []
@@ -719,7 +762,7 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
         _prime_recurring(unique, [r[5] for r in results])
     for trial, i in zip(trials, shared):
         q, iterations_so_far, converged = results[i][:3]
-        trial.q, trial.iterations, trial.converged = q.copy(), iterations_so_far, converged
+        trial.q, trial.iterations, trial.converged, trial.stopped = q.copy(), iterations_so_far, converged, results[i][6]
     return [results[i][3] for i in shared]
 
 
@@ -764,7 +807,7 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     for (brk, ratio, trial), value in zip(cuts, _relax_all(scene, [c[2] for c in cuts], screen)):
         needed = needed_before + mat.fracture_energy * ratio * mat.thickness * trial.length
         record = {"node": brk.node, "direction": [float(c) for c in brk.direction], "length": trial.length,
-                  "released": potential - value, "needed": needed, "kept": False}
+                  "released": potential - value, "needed": needed, "kept": False, "stopped": False}
         record["iterations"] = trial.iterations
         tear.append(record)
         trials.append((brk, record, trial))
@@ -773,8 +816,12 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     if trials and trials[0][1]["released"] < SCREEN_FLOOR * LOOKAHEAD_FLOOR * trials[0][1]["needed"]:
         more = 0  # none can break: the screened release is too far below (SCREEN_FLOOR)
     going_on = [t for t in trials[:FINALISTS] if more > 0 and not t[2].converged]
-    for (_, record, _), value in zip(going_on, _relax_all(scene, [t[2] for t in going_on], more)):
+    for _, record, trial in going_on:  # stop where it cannot reach the lookahead's floor (HopelessBelow)
+        trial.hopeless = HopelessBelow(target=potential - LOOKAHEAD_FLOOR * record["needed"],
+                                       start=potential - record["released"])
+    for (_, record, trial), value in zip(going_on, _relax_all(scene, [t[2] for t in going_on], more)):
         record["released"] = potential - value
+        record["stopped"] = trial.stopped
     for _, record, trial in trials[:FINALISTS]:
         record["iterations"] = trial.iterations
     if not trials:

@@ -155,6 +155,7 @@ class NewtonResult:
     factorizations: int
     seconds: dict
     value: float  # J: Φ at q (the same number objective(..., order=0) gives there)
+    stopped: bool = False  # ended by `minimize`'s stop rule
 
 
 class ArrayCache:
@@ -382,7 +383,8 @@ class FreeBlock:
 
 def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: Inertia | None,
              tolerance: float, max_iterations: int, element_size: float, factorizer: Factorizer,
-             contacts: tuple = (), stress_positions: np.ndarray | None = None) -> NewtonResult:
+             contacts: tuple = (), stress_positions: np.ndarray | None = None,
+             stop: Callable[[float, int], bool] | None = None) -> NewtonResult:
     """Newton on Φ from q0 (prescribed dofs already at their targets, above the ground) over the
     `free` (dofs,) bool dofs; see the module docstring. f: (3n,) N applied forces and gravity;
     contacts: barrier terms (pipeline.sim.shell.contact) in Φ; no step goes into contact. Once a
@@ -390,7 +392,10 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     stress_positions: (n, 3) m, the converged positions the substep starts from; where q0's differ,
     the iterations are mixed ones (the module docstring) while their steps are at least
     MIXED_BELOW × tolerance, starting from the membrane stress there; a mixed step never ends
-    Newton (the last one's factor may serve the chord steps)."""
+    Newton (the last one's factor may serve the chord steps). stop: called with Φ after every
+    accepted step that did not end Newton, and the most iterations Newton may still take; True
+    ends Newton there, unconverged (the tear loop's finalists that cannot reach the lookahead's
+    floor, `mechanics.HopelessBelow`)."""
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
@@ -485,6 +490,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
                 and (not chord or _chord_error(size, last) < CHORD_ERROR * tolerance)):
             value, grad, _, _ = objective(energy, q, f, inertia, 1, contacts)
             return NewtonResult(q, it, float(np.abs(grad[idx]).max()), True, factorizations, timing, value)
+        if stop is not None and stop(value, 2 * max_iterations - it):
+            return NewtonResult(q, it, residual, False, factorizations, timing, value, stopped=True)
         # chord steps while full steps stay small and each shrinks to CHORD_RATIO of the one before
         kept = solve if (alpha == 1.0 and size < CHORD_BELOW * tolerance
                          and not (chord and size > CHORD_RATIO * last)) else None

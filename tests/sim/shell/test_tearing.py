@@ -209,6 +209,86 @@ def test_sparing_the_finalists_relaxation_changes_no_break(monkeypatch):
     assert iterations[0] < iterations[1], iterations
 
 
+def test_the_hopeless_rule_stops_only_where_the_tail_cannot_reach_the_target():
+    """HopelessBelow: potentials −1, −1.5, −1.75, … (each decrease half the one before) with 10
+    iterations left. Against a target of −10 the estimate (the potential − 4 × 10 × the largest of
+    the last 3 decreases) is −41.75, −21.875, −11.94 and then −6.97, above the target: the rule stops
+    at the sixth step. A target of −1.99, which the tail reaches, is never given up."""
+    from pipeline.sim.shell.mechanics import HOPELESS_SAFETY, HOPELESS_WINDOW, HopelessBelow
+
+    assert (HOPELESS_SAFETY, HOPELESS_WINDOW) == (4.0, 3)
+    values = [-(2.0 - 2.0 ** -k) for k in range(0, 12)]  # −1, −1.5, −1.75, …
+    far = HopelessBelow(target=-10.0, start=0.0).rule()
+    answers = [far(v, 10) for v in values]
+    assert answers[:HOPELESS_WINDOW] == [False] * HOPELESS_WINDOW  # too few decreases to judge
+    first = answers.index(True)
+    assert first == 5, answers
+    near = HopelessBelow(target=-1.99, start=0.0).rule()
+    assert not any(near(v, 10) for v in values)
+    # no iterations left: nothing more can come, so any target below the potential is out of reach
+    assert HopelessBelow(target=-1.0, start=0.0).rule()(-0.5, 0) is False  # fewer than the window
+    done = HopelessBelow(target=-1.0, start=0.0).rule()
+    assert [done(v, 0) for v in (-0.1, -0.2, -0.3)] == [False, False, True]
+
+
+def test_newton_ends_unconverged_where_its_stop_rule_says_so():
+    """minimize's `stop`: called after each accepted step with Φ and the iterations left; True ends
+    Newton there (`stopped`, not converged), and Φ there is what a fresh evaluation gives."""
+    from pipeline.sim.mesh import grid_mesh
+    from pipeline.sim.fem import plane_stress_matrix
+    from pipeline.sim.shell.energy import ShellEnergy
+    from pipeline.sim.shell.newton import Factorizer, minimize, objective
+
+    mesh = grid_mesh(0.1, 0.1, 6)
+    energy = ShellEnergy(mesh.rest, mesh.tris, plane_stress_matrix(4e9, 0.3), 1e-4)
+    x = np.column_stack([mesh.rest, np.zeros(len(mesh.rest))])
+    clamped = (mesh.rest[:, 0] < 1e-9) | (mesh.rest[:, 0] > 0.1 - 1e-9)  # held at both ends
+    free = np.concatenate([np.repeat(~clamped, 3), np.ones(energy.n_edges, bool)])
+    f = np.zeros(3 * len(x))
+    f[2::3] = -1e-3 * ~clamped  # a downward pull on the free nodes: Newton converges in 6 iterations
+    q0 = np.concatenate([x.ravel(), np.zeros(energy.n_edges)])
+    seen = []
+
+    def stop(value, remaining):
+        seen.append((value, remaining))
+        return len(seen) == 2
+
+    size = float(np.sqrt(2.0 * energy.area.mean()))
+    full = minimize(energy, q0, free, f, None, 1e-9, 30, size, Factorizer())
+    cut = minimize(energy, q0, free, f, None, 1e-9, 30, size, Factorizer(), stop=stop)
+    assert full.converged and not full.stopped and full.iterations > 3
+    assert cut.stopped and not cut.converged and cut.iterations == 2
+    assert [r for _, r in seen] == [59, 58]  # 2 × 30 − the iterations taken
+    assert seen[0][0] > seen[1][0] == cut.value > full.value
+    assert cut.value == objective(energy, cut.q, f, None, 0)[0]
+
+
+@pytest.mark.slow
+def test_stopping_hopeless_finalists_changes_no_break(monkeypatch):
+    """HopelessBelow ends a finalist's relaxation where it cannot reach the lookahead's floor. The
+    shrunk hand_tear with no finalist stopped (HOPELESS_SAFETY = ∞) must give the same breaks, the
+    same positions and triangles, to the byte, at every step; the default must have stopped some
+    (marked in their records, with fewer relaxation iterations), and every stopped trial released
+    less than the floor."""
+    from pipeline.sim.shell import mechanics as shell
+
+    stopping = list(simulate(_small_hand_tear()))
+    monkeypatch.setattr(shell, "HOPELESS_SAFETY", float("inf"))
+    full = list(simulate(_small_hand_tear()))
+    assert len(stopping) == len(full)
+    for a, b in zip(stopping, full):
+        assert [(x.node, x.direction.tolist()) for x in a.report.breaks] == \
+               [(x.node, x.direction.tolist()) for x in b.report.breaks], a.index
+        assert a.state.x.tobytes() == b.state.x.tobytes(), a.index
+        assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
+    stopped = [t for s in stopping for t in s.report.tear if t["stopped"]]
+    assert stopped and not any(t["stopped"] for s in full for t in s.report.tear)
+    assert all(t["released"] < shell.LOOKAHEAD_FLOOR * t["needed"] and not t["kept"] for t in stopped)
+    iterations = [sum(t["iterations"] for s in run for t in s.report.tear) for run in (stopping, full)]
+    assert iterations[0] < iterations[1], iterations
+    assert sum(len(s.report.breaks) for s in stopping) >= 2
+
+
 @pytest.mark.slow
 def test_bdf2_carries_the_substep_before_through_every_break():
     """`integrator = "bdf2"` on the shrunk hand_tear: it tears (at least two kept breaks), every
