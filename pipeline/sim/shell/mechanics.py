@@ -91,7 +91,7 @@ KINK_DEGREES = 30.0
 # A finalist's relaxation stops once it cannot release what the lookahead needs
 # (`HopelessBelow`): where its potential, less HOPELESS_SAFETY × the iterations Newton may still take
 # × the largest of its last HOPELESS_WINDOW decreases, stays above the potential at LOOKAHEAD_FLOOR ×
-# its need. Without the factor (the iterations left × the window's largest decrease) that estimate
+# its need (a lookahead's second break: at all of the pair's need). Without the factor (the iterations left × the window's largest decrease) that estimate
 # was at least 0.27 × the decrease still to come, at every iteration of the finalists measured
 # (`hand_tear` at 10k triangles with contact, frames 5–8: 8 finalists, the least 0.27; the shipped
 # `hand_tear`: 78, the least 2.1; `trouser_test`: 110, the least 2.6), hence the factor 4.
@@ -624,13 +624,15 @@ def _turned(d: np.ndarray, degrees: float) -> np.ndarray:
 @dataclass(frozen=True)
 class HopelessBelow:
     """The stop rule of a finalist's relaxation (`minimize`'s `stop`): `target` (J) the potential at
-    which the trial would have released LOOKAHEAD_FLOOR × what it needs, `start` (J) its potential
-    when the relaxation begins. Newton lowers the potential step by step, by less and less once the
-    cut has opened; the rule estimates what is still to come as HOPELESS_SAFETY × (the iterations
-    Newton may still take) × (the largest of the last HOPELESS_WINDOW decreases) and stops where even
-    that leaves the potential above `target`: the trial can neither break nor start a lookahead,
-    so the tear loop keeps the sheet as the full relaxation would. What it released is then a lower
-    bound, and its record says `"stopped": true`."""
+    which the trial would have released the least that matters (LOOKAHEAD_FLOOR × what it needs for
+    a first break, below which it can neither break nor start a lookahead; all it needs for a
+    lookahead's second break, since the pair is kept only where it releases all it needs), `start`
+    (J) its potential when the relaxation begins. Newton lowers the potential step by step, by less
+    and less once the cut has opened; the rule estimates what is still to come as HOPELESS_SAFETY ×
+    (the iterations Newton may still take) × (the largest of the last HOPELESS_WINDOW decreases) and
+    stops where even that leaves the potential above `target`, so the tear loop keeps the sheet
+    the full relaxation would have left. What it released is then a lower bound, and its record
+    says `"stopped": true`."""
 
     target: float
     start: float
@@ -816,8 +818,11 @@ def _best_trial(scene: Scene, state: ShellState, k: int, inertia: Inertia | None
     if trials and trials[0][1]["released"] < SCREEN_FLOOR * LOOKAHEAD_FLOOR * trials[0][1]["needed"]:
         more = 0  # none can break: the screened release is too far below (SCREEN_FLOOR)
     going_on = [t for t in trials[:FINALISTS] if more > 0 and not t[2].converged]
-    for _, record, trial in going_on:  # stop where it cannot reach the lookahead's floor (HopelessBelow)
-        trial.hopeless = HopelessBelow(target=potential - LOOKAHEAD_FLOOR * record["needed"],
+    # stop where it cannot matter (HopelessBelow): below the lookahead's floor for a first break, below
+    # its whole need for a lookahead's second (the pair is kept only where it releases all it needs)
+    floor = LOOKAHEAD_FLOOR if crack_id is None else 1.0
+    for _, record, trial in going_on:
+        trial.hopeless = HopelessBelow(target=potential - floor * record["needed"],
                                        start=potential - record["released"])
     for (_, record, trial), value in zip(going_on, _relax_all(scene, [t[2] for t in going_on], more)):
         record["released"] = potential - value

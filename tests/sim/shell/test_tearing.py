@@ -268,8 +268,8 @@ def test_stopping_hopeless_finalists_changes_no_break(monkeypatch):
     """HopelessBelow ends a finalist's relaxation where it cannot reach the lookahead's floor. The
     shrunk hand_tear with no finalist stopped (HOPELESS_SAFETY = ∞) must give the same breaks, the
     same positions and triangles, to the byte, at every step; the default must have stopped some
-    (marked in their records, with fewer relaxation iterations), and every stopped trial released
-    less than the floor."""
+    (marked in their records, with fewer relaxation iterations), and no stopped trial released what
+    it needs."""
     from pipeline.sim.shell import mechanics as shell
 
     stopping = list(simulate(_small_hand_tear()))
@@ -283,7 +283,8 @@ def test_stopping_hopeless_finalists_changes_no_break(monkeypatch):
         assert a.state.mesh.tris.tobytes() == b.state.mesh.tris.tobytes(), a.index
     stopped = [t for s in stopping for t in s.report.tear if t["stopped"]]
     assert stopped and not any(t["stopped"] for s in full for t in s.report.tear)
-    assert all(t["released"] < shell.LOOKAHEAD_FLOOR * t["needed"] and not t["kept"] for t in stopped)
+    # below the lookahead's floor (a first break) or the pair's whole need (a lookahead's second)
+    assert all(t["released"] < t["needed"] and not t["kept"] for t in stopped)
     iterations = [sum(t["iterations"] for s in run for t in s.report.tear) for run in (stopping, full)]
     assert iterations[0] < iterations[1], iterations
     assert sum(len(s.report.breaks) for s in stopping) >= 2
