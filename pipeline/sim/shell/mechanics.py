@@ -91,8 +91,9 @@ KINK_DEGREES = 30.0
 # A finalist's relaxation stops once it cannot release what the lookahead needs
 # (`HopelessBelow`): where its potential, less HOPELESS_SAFETY × the iterations Newton may still take
 # × the largest of its last HOPELESS_WINDOW decreases, stays above the potential at LOOKAHEAD_FLOOR ×
-# its need (a lookahead's second break: at all of the pair's need). Without the factor (the iterations left × the window's largest decrease) that estimate
-# was at least 0.27 × the decrease still to come, at every iteration of the finalists measured
+# its need (a lookahead's second break: at all of the pair's need). Without the factor (the
+# iterations left × the window's largest decrease) that estimate was at least 0.27 × the decrease
+# still to come, at every iteration of the finalists measured
 # (`hand_tear` at 10k triangles with contact, frames 5–8: 8 finalists, the least 0.27; the shipped
 # `hand_tear`: 78, the least 2.1; `trouser_test`: 110, the least 2.6), hence the factor 4.
 HOPELESS_SAFETY = 4.0
@@ -763,8 +764,8 @@ def _relax_all(scene: Scene, trials: list, iterations: int) -> list[float]:
         CONTACT_TIME.seconds += sum(r[4] for r in results)
         _prime_recurring(unique, [r[5] for r in results])
     for trial, i in zip(trials, shared):
-        q, iterations_so_far, converged = results[i][:3]
-        trial.q, trial.iterations, trial.converged, trial.stopped = q.copy(), iterations_so_far, converged, results[i][6]
+        q, iterations_so_far, converged, _, _, _, stopped = results[i]
+        trial.q, trial.iterations, trial.converged, trial.stopped = q.copy(), iterations_so_far, converged, stopped
     return [results[i][3] for i in shared]
 
 

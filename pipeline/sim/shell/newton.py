@@ -393,9 +393,9 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
     the iterations are mixed ones (the module docstring) while their steps are at least
     MIXED_BELOW × tolerance, starting from the membrane stress there; a mixed step never ends
     Newton (the last one's factor may serve the chord steps). stop: called with Φ after every
-    accepted step that did not end Newton, and the most iterations Newton may still take; True
-    ends Newton there, unconverged (the tear loop's finalists that cannot reach the lookahead's
-    floor, `mechanics.HopelessBelow`)."""
+    accepted step that did not end Newton (mixed steps that go on mixing excepted), and the most
+    iterations Newton may still take; True ends Newton there, unconverged (the tear loop's
+    finalists that cannot reach the lookahead's floor, `mechanics.HopelessBelow`)."""
     q = np.array(q0, dtype=np.float64)
     idx = np.flatnonzero(free)
     nx = 3 * energy.n_vertices
