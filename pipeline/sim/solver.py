@@ -149,13 +149,18 @@ def _splu(A: sp.csc_matrix, **options):
                          "or flat truss triangles)") from None
 
 
-def definite_cholesky(symbolic, Kc: sp.csc_matrix):
-    """CHOLMOD's numeric factor of Kc with `symbolic`; raises CholmodNotPositiveDefiniteError when
-    Kc is not positive definite. A simplicial factor is LDLᵀ, which runs through an indefinite K
-    without complaint: its D shows it (a supernodal LLᵀ raises by itself)."""
+def definite_cholesky(symbolic, Kc: sp.csc_matrix, in_place: bool = False):
+    """CHOLMOD's numeric factor of Kc with `symbolic` (in_place: into `symbolic` itself, a Factor the
+    caller owns, with the same numbers); raises CholmodNotPositiveDefiniteError when Kc is not
+    positive definite. A simplicial factor is LDLᵀ, which runs through an indefinite K without
+    complaint: its D shows it (a supernodal LLᵀ raises by itself)."""
     from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
-    factor = symbolic.cholesky(Kc)
+    if in_place:
+        symbolic.cholesky_inplace(Kc)
+        factor = symbolic
+    else:
+        factor = symbolic.cholesky(Kc)
     if Kc.shape[0] < SIMPLICIAL_BELOW and not (factor.D() > 0.0).all():
         raise CholmodNotPositiveDefiniteError("D has a nonpositive entry")
     return factor

@@ -236,7 +236,7 @@ class Factorizer:
 
     def __init__(self, analyses: Analyses | None = None):
         self._pattern = None
-        self._symbolic = None
+        self._numeric = None  # this pattern's factor, refactorized in place (the analysis is shared)
         self._block = None
         self.analyses = analyses if analyses is not None else Analyses()
 
@@ -248,7 +248,10 @@ class Factorizer:
 
     def factor(self, A: sp.csc_matrix, b: np.ndarray):
         """(x, solve): A⁻¹ b and a function b ↦ A⁻¹ b (A's factor, kept for chord steps) for
-        symmetric positive-definite A; raises np.linalg.LinAlgError when A is not positive definite."""
+        symmetric positive-definite A; raises np.linalg.LinAlgError when A is not positive definite.
+        With CHOLMOD the factor is this Factorizer's own, refactorized in place by the next call
+        (`solve` holds until then): the same numbers as a fresh factor, without allocating and
+        page-faulting its memory every time (README "Performance")."""
         if cholmod_available():
             from sksparse.cholmod import CholmodNotPositiveDefiniteError
 
@@ -257,10 +260,10 @@ class Factorizer:
             pattern = (A.indptr, A.indices)
             if not same_pattern(self._pattern, pattern):
                 mode = "simplicial" if A.shape[0] < SIMPLICIAL_BELOW else "supernodal"
-                self._symbolic = self.analyses.get(A, mode)
+                self._numeric = self.analyses.get(A, mode).copy()
                 self._pattern = pattern
             try:
-                factor = definite_cholesky(self._symbolic, A)
+                factor = definite_cholesky(self._numeric, A, in_place=True)
             except CholmodNotPositiveDefiniteError as exc:
                 raise np.linalg.LinAlgError(str(exc)) from None
             return factor(b), factor
