@@ -774,8 +774,12 @@ def _prime_recurring(trials: list, patterns: list) -> None:
     sheet was relaxed on workers in an earlier round too are made again here (`Analyses.prime`), so
     that the workers of the rounds after inherit them. A frame without a break tries the cuts of
     the frame before, so these recur frame after frame; a cut sheet's first round leaves its
-    analyses to the workers (a cut that does not recur costs no analysis in the stage)."""
+    analyses to the workers (a cut that does not recur costs no analysis in the stage). The
+    permutations of every pattern a worker analysed are kept here (`Analyses.learn`, supernodal
+    patterns), so that the next analysis of one (a finalist's in the next round, the kept sheet's
+    in the next frame) starts from it instead of from nested dissection (`PermutedAnalysis`)."""
     for trial, built in zip(trials, patterns):  # a round's trials: a handful
+        trial.state.factorizer.analyses.learn(built)
         rebuilds, energy = trial.state.rebuilds, trial.state.energy
         if rebuilds is None:
             continue

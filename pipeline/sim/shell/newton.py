@@ -165,22 +165,78 @@ class ArrayCache:
 
     KEPT = 8
 
-    def __init__(self):
+    def __init__(self, kept: int | None = None):
         self._entries = []  # [(key, arrays, value)], the most recently used last
         self.hits = 0
+        self.kept = self.KEPT if kept is None else kept
 
-    def lookup(self, arrays: tuple, build: Callable[[], object], extra: tuple = ()):
-        """The value kept for `arrays` (and the hashable `extra`), else build() kept."""
-        key = extra + tuple((a.shape, a.dtype.str, zlib.crc32(np.ascontiguousarray(a).tobytes())) for a in arrays)
+    @staticmethod
+    def _key(arrays: tuple, extra: tuple) -> tuple:
+        return extra + tuple((a.shape, a.dtype.str, zlib.crc32(np.ascontiguousarray(a).tobytes())) for a in arrays)
+
+    def find(self, arrays: tuple, extra: tuple = ()):
+        """The value kept for `arrays` (and the hashable `extra`), or None."""
+        key = self._key(arrays, extra)
         for i, (k, kept, value) in enumerate(self._entries):
             if k == key and all(np.array_equal(a, b) for a, b in zip(kept, arrays)):
                 self._entries.append(self._entries.pop(i))
                 self.hits += 1
                 return value
-        value = build()
-        self._entries.append((key, tuple(np.array(a) for a in arrays), value))
-        del self._entries[:max(len(self._entries) - self.KEPT, 0)]
+        return None
+
+    def store(self, arrays: tuple, value, extra: tuple = ()) -> None:
+        """Keep `value` for `arrays` (and `extra`), the most recently used."""
+        self._entries.append((self._key(arrays, extra), tuple(np.array(a) for a in arrays), value))
+        del self._entries[:max(len(self._entries) - self.kept, 0)]
+
+    def lookup(self, arrays: tuple, build: Callable[[], object], extra: tuple = ()):
+        """The value kept for `arrays` (and the hashable `extra`), else build() kept."""
+        value = self.find(arrays, extra)
+        if value is None:
+            value = build()
+            self.store(arrays, value, extra)
         return value
+
+
+class PermutedAnalysis:
+    """CHOLMOD's supernodal analysis of a pattern from the fill-reducing permutation `perm` that its
+    nested dissection found before (in this process or in a trial worker): the matrix is permuted
+    here (one gather per factorization through `take`) and analysed in CHOLMOD's natural order.
+    The factor is the one nested dissection's analysis gives, bit for bit, and so are the solves
+    (tests/sim/shell/test_factorizer.py); at 10k triangles the analysis takes about a tenth of
+    nested dissection's 0.22–0.3 s. Supernodal only: CHOLMOD's simplicial factor of the permuted
+    matrix sums in another order (round-off apart)."""
+
+    def __init__(self, indptr: np.ndarray, indices: np.ndarray, perm: np.ndarray):
+        from sksparse.cholmod import analyze
+
+        n = len(indptr) - 1
+        self.perm = np.asarray(perm, dtype=np.int64)
+        inverse = np.empty(n, dtype=np.int64)
+        inverse[self.perm] = np.arange(n)
+        rows, cols = inverse[indices], inverse[np.repeat(np.arange(n), np.diff(indptr))]
+        # the lower triangle of P A Pᵀ, its entries numbered by their place in A's data (exact in float64)
+        numbers = sp.csc_matrix((np.arange(1, len(indices) + 1, dtype=np.float64),
+                                 (np.maximum(rows, cols), np.minimum(rows, cols))), shape=(n, n))
+        numbers.sort_indices()
+        self.take = numbers.data.astype(np.int64) - 1
+        self.indices, self.indptr = numbers.indices, numbers.indptr
+        self.symbolic = analyze(numbers, ordering_method="natural", mode="supernodal")
+
+    def permuted(self, A: sp.csc_matrix) -> sp.csc_matrix:
+        """P A Pᵀ's lower triangle for A of the analysed pattern."""
+        return sp.csc_matrix((A.data[self.take], self.indices, self.indptr), shape=A.shape)
+
+    def solver(self, factor) -> Callable[[np.ndarray], np.ndarray]:
+        """b ↦ A⁻¹ b from `factor`, the factor of P A Pᵀ."""
+        perm = self.perm
+
+        def solve(b: np.ndarray) -> np.ndarray:
+            x = np.empty(len(perm))
+            x[perm] = factor(b[perm])
+            return x
+
+        return solve
 
 
 class Analyses(ArrayCache):
@@ -192,38 +248,63 @@ class Analyses(ArrayCache):
     one is the one CHOLMOD would compute again (0.22–0.32 s at 10k triangles). A trial relaxed in a
     forked worker (pipeline.sim.shell.workers) reads the analyses kept here but keeps its own in
     the worker, which ends with the round; with `recording` the patterns it analysed go back to
-    the stage, which analyses those of recurring trials itself (`prime`) for the workers of later
-    rounds to inherit."""
+    the stage with their permutations, which the stage keeps (`learn`: a later analysis of the
+    pattern, in the stage or in a worker forked after, is a PermutedAnalysis), and the stage
+    analyses those of recurring trials itself (`prime`) for the workers of later rounds to inherit."""
 
     KEPT = 8
+    ORDERINGS_KEPT = 16
 
     def __init__(self):
         super().__init__()
-        self.recorded: list | None = None  # while recording: (indptr, indices, mode) of every build
+        self.recorded: list | None = None  # while recording: (indptr, indices, mode, perm) of every build
+        # the nested-dissection permutations of the last ORDERINGS_KEPT supernodal patterns analysed
+        # here or handed back by workers (`learn`): a pattern met again is analysed from its own
+        # permutation (`PermutedAnalysis`)
+        self.orderings = ArrayCache(self.ORDERINGS_KEPT)
 
     def get(self, A: sp.csc_matrix, mode: str):
-        """The symbolic analysis of A's pattern (A: CSC with sorted indices) in `mode`."""
+        """The symbolic analysis of A's pattern (A: CSC with sorted indices) in `mode`: a CHOLMOD
+        Factor (nested dissection), or a PermutedAnalysis where the pattern's permutation is known."""
         from sksparse.cholmod import analyze
 
         def build():
+            pattern = (A.indptr, A.indices)
+            perm = self.orderings.find(pattern) if mode == "supernodal" else None
+            if perm is not None:
+                analysis = PermutedAnalysis(A.indptr, A.indices, perm)
+            else:
+                analysis = analyze(A, ordering_method="nesdis", mode=mode)
+                if mode == "supernodal":
+                    perm = analysis.P()
+                    self.orderings.store(pattern, perm)
             if self.recorded is not None:
-                self.recorded.append((np.array(A.indptr), np.array(A.indices), mode))
-            return analyze(A, ordering_method="nesdis", mode=mode)
+                self.recorded.append((np.array(A.indptr), np.array(A.indices), mode, perm))
+            return analysis
 
         return self.lookup((A.indptr, A.indices), build, extra=(mode,))
 
     def recording(self, fn: Callable[[], object]) -> tuple:
-        """(fn(), the patterns (indptr, indices, mode) this cache analysed while it ran)."""
+        """(fn(), the patterns (indptr, indices, mode, permutation or None) this cache analysed while
+        it ran)."""
         self.recorded = []
         try:
             return fn(), self.recorded
         finally:
             self.recorded = None
 
+    def learn(self, patterns: list) -> None:
+        """Keeps the permutations of recorded patterns (a worker's), so that an analysis of any of
+        them here, or in the workers forked after, starts from its permutation."""
+        for indptr, indices, _, perm in patterns:
+            if perm is not None and self.orderings.find((indptr, indices)) is None:
+                self.orderings.store((indptr, indices), perm)
+
     def prime(self, patterns: list) -> None:
-        """Analyses (or keeps) each recorded pattern (indptr, indices, mode) here: an analysis depends
-        on the pattern alone, so it is the one the recording cache computed."""
-        for indptr, indices, mode in patterns:  # a trial's patterns: one, a few with contact
+        """Analyses (or keeps) each recorded pattern (indptr, indices, mode, perm) here: an analysis
+        depends on the pattern alone, so it is the one the recording cache computed."""
+        self.learn(patterns)
+        for indptr, indices, mode, _ in patterns:  # a trial's patterns: one, a few with contact
             n = len(indptr) - 1
             self.get(sp.csc_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n)), mode)
 
@@ -237,6 +318,7 @@ class Factorizer:
     def __init__(self, analyses: Analyses | None = None):
         self._pattern = None
         self._numeric = None  # this pattern's factor, refactorized in place (the analysis is shared)
+        self._permuted = None  # the pattern's PermutedAnalysis, or None (CHOLMOD permutes itself)
         self._block = None
         self.analyses = analyses if analyses is not None else Analyses()
 
@@ -260,13 +342,18 @@ class Factorizer:
             pattern = (A.indptr, A.indices)
             if not same_pattern(self._pattern, pattern):
                 mode = "simplicial" if A.shape[0] < SIMPLICIAL_BELOW else "supernodal"
-                self._numeric = self.analyses.get(A, mode).copy()
+                analysis = self.analyses.get(A, mode)
+                self._permuted = analysis if isinstance(analysis, PermutedAnalysis) else None
+                self._numeric = (analysis if self._permuted is None else analysis.symbolic).copy()
                 self._pattern = pattern
+            permuted = self._permuted
             try:
-                factor = definite_cholesky(self._numeric, A, in_place=True)
+                factor = definite_cholesky(self._numeric, A if permuted is None else permuted.permuted(A),
+                                           in_place=True)
             except CholmodNotPositiveDefiniteError as exc:
                 raise np.linalg.LinAlgError(str(exc)) from None
-            return factor(b), factor
+            solve = factor if permuted is None else permuted.solver(factor)
+            return solve(b), solve
         try:
             lu = splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})

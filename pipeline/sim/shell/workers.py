@@ -5,8 +5,9 @@ the trials of a round run in forked worker processes, one trial per task, and co
 Same bytes whatever the number of workers: a worker is a fork of the stage at the round's start and
 runs the same single-threaded code on the same numbers as the serial loop (CHOLMOD's BLAS on one
 thread, ipctk on one thread); only the caches differ (a worker's CHOLMOD analyses and cut sheets die
-with it; the stage analyses recurring trials' patterns again for the rounds after,
-`mechanics._prime_recurring`), and every cache hands back what a fresh computation gives. Tested
+with it; their nested-dissection permutations come back, and the stage analyses recurring trials'
+patterns again for the rounds after, `mechanics._prime_recurring`), and every cache hands back
+what a fresh computation gives. Tested
 in tests/sim/shell/test_tearing.py (one worker against two).
 
 Workers (pipeline.cores.worker_count): the environment variable TEARSHEET_SIM_WORKERS (an integer
