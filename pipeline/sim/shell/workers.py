@@ -7,8 +7,7 @@ runs the same single-threaded code on the same numbers as the serial loop (CHOLM
 thread, ipctk on one thread); only the caches differ (a worker's CHOLMOD analyses and cut sheets die
 with it; their nested-dissection permutations come back, and the stage analyses recurring trials'
 patterns again for the rounds after, `mechanics._prime_recurring`), and every cache hands back
-what a fresh computation gives. Tested
-in tests/sim/shell/test_tearing.py (one worker against two).
+what a fresh computation gives. Tested in tests/sim/shell/test_tearing.py (one worker against two).
 
 Workers (pipeline.cores.worker_count): the environment variable TEARSHEET_SIM_WORKERS (an integer
 ≥ 1), else the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation,
