@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from pipeline.sim.solver import SIMPLICIAL_BELOW, cholmod_available
+from pipeline.sim.solver import SIMPLICIAL_BELOW, cholmod_available, diagonal_positions
 
 pytestmark = pytest.mark.skipif(not cholmod_available(), reason="CHOLMOD (scikit-sparse) is not installed")
 
@@ -114,10 +114,10 @@ def test_an_analysis_from_a_learnt_permutation_gives_nested_dissections_bytes(ma
     # refactorized in place with new values, and through a refused indefinite matrix
     B = A.copy()
     B.data = B.data * (1.0 + 0.5 * np.random.default_rng(5).random(B.nnz))
-    B.data[_diagonal(B)] += 1.0
+    B.data[diagonal_positions(B.indptr, B.indices)] += 1.0
     assert np.array_equal(fz.factor(B, b)[0], _fresh_solve(B, b, "supernodal"))
     bad = A.copy()
-    bad.data[_diagonal(bad)[:1]] = -1e3
+    bad.data[diagonal_positions(bad.indptr, bad.indices)[:1]] = -1e3
     with pytest.raises(np.linalg.LinAlgError):
         fz.factor(bad, b)
     assert np.array_equal(fz.factor(A, b)[0], x)
@@ -133,8 +133,3 @@ def test_simplicial_patterns_keep_no_permutation():
     _, recorded = analyses.recording(lambda: Factorizer(analyses).factor(A, np.ones(A.shape[0])))
     assert len(recorded) == 1 and recorded[0][3] is None
     assert analyses.orderings.find((A.indptr, A.indices)) is None
-
-
-def _diagonal(A: sp.csc_matrix) -> np.ndarray:
-    """The positions of a sorted CSC lower triangle's diagonal entries in its data (each column's first)."""
-    return A.indptr[:-1]
