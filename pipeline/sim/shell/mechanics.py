@@ -779,13 +779,13 @@ def _prime_recurring(trials: list, patterns: list) -> None:
     patterns), so that the next analysis of one (a finalist's in the next round, the kept sheet's
     in the next frame) starts from it instead of from nested dissection (`PermutedAnalysis`)."""
     for trial, built in zip(trials, patterns):  # a round's trials: a handful
-        trial.state.factorizer.analyses.learn(built)
-        rebuilds, energy = trial.state.rebuilds, trial.state.energy
-        if rebuilds is None:
-            continue
-        if energy in rebuilds.relaxed_on_workers:
-            trial.state.factorizer.analyses.prime(built)
-        rebuilds.relaxed_on_workers.add(energy)
+        analyses, rebuilds, energy = trial.state.factorizer.analyses, trial.state.rebuilds, trial.state.energy
+        if rebuilds is not None and energy in rebuilds.relaxed_on_workers:
+            analyses.prime(built)  # learns the permutations too
+        else:
+            analyses.learn(built)
+        if rebuilds is not None:
+            rebuilds.relaxed_on_workers.add(energy)
 
 
 def _relaxed_state(trial: _Trial) -> ShellState:
