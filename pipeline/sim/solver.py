@@ -29,6 +29,7 @@ reproduced a workstation's run.
 """
 from __future__ import annotations
 
+import sys
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -44,15 +45,28 @@ PCG_RTOL = 1e-12
 PCG_REFACTOR_ITERATIONS = 40
 
 
+# (the number of modules imported when it was made, threadpoolctl's ThreadpoolController) or None
+_CONTROLLER: tuple | None = None
+
+
 @contextmanager
 def one_blas_thread():
     """Inside: every BLAS and OpenMP library loaded in the process (numpy's, and the system OpenBLAS
     that CHOLMOD calls, loaded here first: threadpoolctl sees only loaded libraries) on one thread,
-    whatever the machine's cores or OPENBLAS_NUM_THREADS; restored on exit."""
+    whatever the machine's cores or OPENBLAS_NUM_THREADS; restored on exit.
+
+    The controller (threadpoolctl's list of the loaded libraries) is kept while no module has been
+    imported since it was made, and made again after any import (the way a new native library
+    comes in): finding the libraries takes 0.7 ms, which every simulation step paid, a fifth of a
+    64-triangle step of the paper's mechanics; a kept controller's limit takes 0.02 ms."""
     from threadpoolctl import ThreadpoolController
 
+    global _CONTROLLER
     cholmod_available()
-    with ThreadpoolController().limit(limits=1):
+    if _CONTROLLER is None or _CONTROLLER[0] != len(sys.modules):
+        controller = ThreadpoolController()
+        _CONTROLLER = (len(sys.modules), controller)
+    with _CONTROLLER[1].limit(limits=1):
         yield
 
 

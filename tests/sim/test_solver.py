@@ -187,3 +187,32 @@ def test_element_solve_of_an_indefinite_matrix_falls_back_to_pivoted_lu():
     residual = (assemble(len(free), Ke, dofs) @ u - f)[free]
     assert cache.method == "splu"
     assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm(f)
+
+
+def test_one_blas_thread_limits_every_library_and_keeps_its_controller_until_an_import(monkeypatch):
+    """Inside one_blas_thread every loaded BLAS and OpenMP library runs one thread, and each gets
+    back its own count on exit; the library list is found once and found again after an import
+    (a new module may bring a native library)."""
+    import sys
+    import types
+
+    from threadpoolctl import ThreadpoolController
+
+    def counts():
+        return [lib.num_threads for lib in ThreadpoolController().lib_controllers]
+
+    solver.cholmod_available()  # loads CHOLMOD's BLAS, as one_blas_thread does first
+    with ThreadpoolController().limit(limits=2):
+        before = counts()
+        with solver.one_blas_thread():
+            inside = counts()
+            first = solver._CONTROLLER[1]
+        assert counts() == before
+        assert inside and all(n == 1 for n in inside)
+        with solver.one_blas_thread():
+            assert solver._CONTROLLER[1] is first  # nothing imported: the same controller
+        monkeypatch.setitem(sys.modules, "tearsheet_test_new_module", types.ModuleType("tearsheet_test_new_module"))
+        with solver.one_blas_thread():
+            assert solver._CONTROLLER[1] is not first
+            assert all(n == 1 for n in counts())
+        assert counts() == before
