@@ -57,8 +57,9 @@ def one_blas_thread():
 
     The controller (threadpoolctl's list of the loaded libraries) is kept while no module has been
     imported since it was made, and made again after any import (the way a new native library
-    comes in): finding the libraries takes 0.7 ms, which every simulation step paid, a fifth of a
-    64-triangle step of the paper's mechanics; a kept controller's limit takes 0.02 ms."""
+    comes in): finding the libraries takes 0.7 ms (1.2 ms with Mitsuba loaded), which every
+    simulation step paid, a third to a half of a 64-triangle step of the paper's mechanics; a kept
+    controller's limit takes 0.02 ms."""
     from threadpoolctl import ThreadpoolController
 
     global _CONTROLLER
