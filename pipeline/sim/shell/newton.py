@@ -176,7 +176,23 @@ class ArrayCache:
 
     def find(self, arrays: tuple, extra: tuple = ()):
         """The value kept for `arrays` (and the hashable `extra`), or None."""
+        return self._find(self._key(arrays, extra), arrays)
+
+    def store(self, arrays: tuple, value, extra: tuple = ()) -> None:
+        """Keep `value` for `arrays` (and `extra`), the most recently used."""
+        self._store(self._key(arrays, extra), arrays, value)
+
+    def lookup(self, arrays: tuple, build: Callable[[], object], extra: tuple = ()):
+        """The value kept for `arrays` (and the hashable `extra`), else build() kept (the key's
+        checksums computed once for both)."""
         key = self._key(arrays, extra)
+        value = self._find(key, arrays)
+        if value is None:
+            value = build()
+            self._store(key, arrays, value)
+        return value
+
+    def _find(self, key: tuple, arrays: tuple):
         for i, (k, kept, value) in enumerate(self._entries):
             if k == key and all(np.array_equal(a, b) for a, b in zip(kept, arrays)):
                 self._entries.append(self._entries.pop(i))
@@ -184,18 +200,9 @@ class ArrayCache:
                 return value
         return None
 
-    def store(self, arrays: tuple, value, extra: tuple = ()) -> None:
-        """Keep `value` for `arrays` (and `extra`), the most recently used."""
-        self._entries.append((self._key(arrays, extra), tuple(np.array(a) for a in arrays), value))
+    def _store(self, key: tuple, arrays: tuple, value) -> None:
+        self._entries.append((key, tuple(np.array(a) for a in arrays), value))
         del self._entries[:max(len(self._entries) - self.kept, 0)]
-
-    def lookup(self, arrays: tuple, build: Callable[[], object], extra: tuple = ()):
-        """The value kept for `arrays` (and the hashable `extra`), else build() kept."""
-        value = self.find(arrays, extra)
-        if value is None:
-            value = build()
-            self.store(arrays, value, extra)
-        return value
 
 
 class PermutedAnalysis:
@@ -297,8 +304,8 @@ class Analyses(ArrayCache):
         """Keeps the permutations of recorded patterns (a worker's), so that an analysis of any of
         them here, or in the workers forked after, starts from its permutation."""
         for indptr, indices, _, perm in patterns:
-            if perm is not None and self.orderings.find((indptr, indices)) is None:
-                self.orderings.store((indptr, indices), perm)
+            if perm is not None:
+                self.orderings.lookup((indptr, indices), lambda: perm)
 
     def prime(self, patterns: list) -> None:
         """Analyses (or keeps) each recorded pattern (indptr, indices, mode, perm) here: an analysis
