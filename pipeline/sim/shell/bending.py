@@ -331,6 +331,24 @@ def _altitudes(P: list, order: int):
     return h, dh, contract
 
 
+def face_altitudes(x: np.ndarray, tris: np.ndarray, order: int):
+    """`_altitudes` of the faces `tris` of positions x (n, 3): with numba the altitudes and their
+    gradients come from one compiled pass (`kernels.altitudes`, numpy's bits; at 10k triangles
+    0.22 against 1.54 ms alone, 1.09 against 4.00 ms with the gradients), and the Hessian's
+    contraction, which the compiled element pass does not use (`kernels.altitude_hessian`), is
+    numpy's, formed on its first call."""
+    if not kernels.AVAILABLE:
+        return _altitudes([x[tris[:, c]] for c in range(3)], order)
+    h = np.empty((len(tris), 3))
+    dh = np.empty((len(tris), 3, 9)) if order >= 1 else np.empty((1, 3, 9))
+    kernels.altitudes(np.ascontiguousarray(x, dtype=np.float64), tris, order, h, dh)
+    contract = None
+    if order >= 2:
+        def contract(c: np.ndarray) -> np.ndarray:
+            return _altitudes([x[tris[:, k]] for k in range(3)], 2)[2](c)
+    return h, dh if order >= 1 else None, contract
+
+
 def curvature_matrix(grad: np.ndarray) -> np.ndarray:
     """(m, 3, 3) M with κ = M II: column i is the Voigt form [gx², gy², 2 gx gy] of g_i g_iᵀ, for
     (m, 3, 2) rest shape gradients g_i (1/m)."""
@@ -353,8 +371,7 @@ class FaceSFF:
 
     def __init__(self, x, phi, tris, topology: ShellTopology, clamped, directors, order: int):
         m = len(tris)
-        P = [x[tris[:, c]] for c in range(3)]
-        h, dh, self._h_contract = _altitudes(P, order)
+        h, dh, self._h_contract = face_altitudes(x, tris, order)
         psi, gpsi, hpsi = edge_angles(x, topology, clamped, directors, order)
         self.psi_hessian = hpsi  # (e, 12, 12) over the edge stencil (a, b, across 0, across 1)
         # Clamped interior edges: each side's own angle to the clamp director (override ψ_e).
@@ -380,6 +397,11 @@ class FaceSFF:
         sec2 = 1.0 + tan * tan
         self.sec2 = sec2
         U = np.zeros((m, 6, N_LOCAL))
+        if kernels.AVAILABLE:  # the same copies in one pass (this constructor's own work at 10k: 1.3 against 3.7 ms)
+            kernels.reduced_coordinates(dh, gpsi, fe, side, slot_ic, gpsi_ic if len(ic) else np.zeros((1, 2, 12)),
+                                        uses_phi, sign, np.array(_SLOT_INDEX), _SIDE_PERM, U)
+            self._set_l(U, h, tan, sec2)
+            return
         U[:, :3, :9] = dh
         for i in range(3):
             g = gpsi[fe[:, i]]
@@ -388,7 +410,10 @@ class FaceSFF:
             g = np.where((side[:, i] == 1)[:, None], g[:, _SIDE_PERM], g)
             U[:, 3 + i, _SLOT_INDEX[i]] = g
             U[:, 3 + i, 18 + i] = np.where(uses_phi[:, i], sign[:, i], 0.0)
-        L = np.zeros((m, 3, 6))
+        self._set_l(U, h, tan, sec2)
+
+    def _set_l(self, U: np.ndarray, h: np.ndarray, tan: np.ndarray, sec2: np.ndarray) -> None:
+        L = np.zeros((len(U), 3, 6))
         L[:, [0, 1, 2], [0, 1, 2]] = -2.0 * tan
         L[:, [0, 1, 2], [3, 4, 5]] = -2.0 * h * sec2
         self.U, self.L = U, L

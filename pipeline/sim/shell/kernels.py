@@ -1,20 +1,27 @@
 """Compiled kernels of the shell's element pass (numba, the optional `fast` extra): the interior
 edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over the edge stencils, the
-membrane's energy, gradient and Hessian per face, the altitudes' part of the bending Hessian, and
-the scatter of element matrices into the Hessian's CSR data.
+membrane's energy, gradient and Hessian per face, the altitudes with their gradients and their
+part of the bending Hessian, the second fundamental form's reduced coordinates, and the scatter of
+element matrices into the Hessian's CSR data.
 
 Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
 stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
 face keeps its small matrices in cache. Measured at 10k triangles on this project's 2-core machine,
 numpy then numba: the edges' angles with their Hessians 204 → 23 ms, the membrane 23 → 3 ms, the
 altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exact Hessian 161 → 77 ms
-(README "Performance").
+(README "Performance"). Later, with the bits kept: the angles' Hessians summing over the Jacobian's
+nonzero rows alone 27.2 → 19.0 ms, the altitudes with their gradients 4.0 → 1.1 ms (1.5 → 0.2 ms
+without), the second fundamental form's reduced coordinates 3.7 → 1.3 ms.
 
 The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
 face normals in `bending._composed_angle`, `bending._altitudes`' contraction, `membrane.
 membrane_terms`), term by term, but sum in other orders (a loop where numpy's matmul calls BLAS), so
-their numbers agree with numpy's to round-off, not bit for bit; the tests compare the two
-(tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The scatter sums
+their numbers agree with numpy's to round-off, not bit for bit (the altitudes and the reduced
+coordinates excepted: they repeat numpy's operations in its order, and give its bits); the tests
+compare the two (tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The
+dihedral kernel's bits did not change when its sums came to skip the Jacobian's exact zeros (a sum
+from +0.0 is the same without them; tested on 600 random, flat and grid stencils, and the shipped
+shell scenes kept their bytes). The scatter sums
 each data entry's contributions in the order `np.bincount` does (element by element, face part then
 edge part added), so it gives numpy's bytes exactly.
 
@@ -84,6 +91,33 @@ def _cross_rows(J, row, p, q, pc, qc):
         J[row + 2, c + 2] = 0.0
 
 
+@_inline
+def _jacobian_nonzeros():
+    """The rows of the angle's (9, 12) Jacobian J = ∂(v, w, a)/∂(x_a, x_b, x_o0, x_o1) that can be
+    nonzero, per column (nz (12, 5), their count n_nz (12,)): a column of x_a or x_b has the two
+    off-diagonal rows of each cross product's block and a's row of its component; x_o0 moves v alone
+    and x_o1 w alone (two rows each). Every other entry of J is an exact zero, whose product adds
+    nothing to a sum that starts at 0.0 (it cannot change a sum's bits, not even a zero's sign), so
+    the kernel's sums over these rows give the bits of the sums over all rows."""
+    nz = np.zeros((12, 5), dtype=np.int64)
+    n_nz = np.zeros(12, dtype=np.int64)
+    for j in range(12):
+        block, c = j // 3, j % 3
+        count = 0
+        for base in (0, 3):  # v's rows, then w's
+            if (block == 3 and base == 0) or (block == 2 and base == 3):
+                continue
+            for r in range(3):
+                if r != c:
+                    nz[j, count] = base + r
+                    count += 1
+        if block < 2:
+            nz[j, count] = 6 + c
+            count += 1
+        n_nz[j] = count
+    return nz, n_nz
+
+
 @_njit
 def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad, hess):
     """For the k interior edges (a, b, across side 0, across side 1) of positions x (n, 3): ψ = θ/2
@@ -95,8 +129,7 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
     vq = np.array([0.0, 1.0, -1.0, 0.0])
     wp = np.array([0.0, 1.0, 0.0, -1.0])
     wq = np.array([1.0, 0.0, 0.0, -1.0])
-    lo = np.array([0, 0, 0, 3])
-    hi = np.array([9, 9, 3, 6])
+    nz, n_nz = _jacobian_nonzeros()
     p1 = np.empty(3)
     q1 = np.empty(3)
     p2 = np.empty(3)
@@ -151,8 +184,8 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
         _cross_rows(J, 3, p2, q2, wp, wq)
         for j in range(12):
             s = 0.0
-            for i in range(9):
-                s += g9[i] * J[i, j]
+            for t in range(n_nz[j]):
+                s += g9[nz[j, t]] * J[nz[j, t], j]
             grad[e, j] = 0.5 * s
         if order < 2:
             continue
@@ -193,18 +226,20 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
         for r in range(3):
             for c in range(3):
                 H9[6 + r, 6 + c] -= f * ((1.0 if r == c else 0.0) - ah[r] * ah[c])
-        # Jᵀ H9 J, then the normals' second derivatives Σ_c g_c ∇²v_c and Σ_c g_c ∇²w_c
-        # J's column block j is zero outside rows lo[j]:hi[j] (x_o0 moves v alone, x_o1 w alone)
+        # Jᵀ H9 J, then the normals' second derivatives Σ_c g_c ∇²v_c and Σ_c g_c ∇²w_c; the sums
+        # run over J's nonzero rows of each column alone (nz), in ascending order
         for i in range(9):
             for j in range(12):
                 s = 0.0
-                for l in range(lo[j // 3], hi[j // 3]):  # noqa: E741
+                for t in range(n_nz[j]):
+                    l = nz[j, t]  # noqa: E741
                     s += H9[i, l] * J[l, j]
                 T[i, j] = s
         for i in range(12):
             for j in range(i, 12):
                 s = 0.0
-                for l in range(lo[i // 3], hi[i // 3]):  # noqa: E741
+                for t in range(n_nz[i]):
+                    l = nz[i, t]  # noqa: E741
                     s += J[l, i] * T[l, j]
                 Hl[i, j] = s
                 Hl[j, i] = s
@@ -293,6 +328,82 @@ def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energ
                        + grad[f, i, 1] * (t2 * grad[f, j, 0] + t1 * grad[f, j, 1])) * w
                 for c in range(3):
                     H[f, 3 * i + c, 3 * j + c] += geo
+
+
+@_njit
+def altitudes(x, tris, order, h, dh):
+    """`bending._altitudes`' altitudes h_i = |n| / L_i into h (m, 3) and, for order ≥ 1, their
+    gradients over the corners into dh (m, 3, 9): numpy's operations in numpy's order (the cross
+    product's two products and difference, each norm's squares summed from the first, ∇N summed
+    over n̂'s components from the first, ∇h = ∇N / L − (N / L²) ∇L), so the bits are numpy's; the
+    Jacobian's exact zeros and ∇L's zero blocks add nothing to those sums (tests/sim/shell/
+    test_kernels.py compares the bytes)."""
+    m = tris.shape[0]
+    pc = np.array([-1.0, 1.0, 0.0])
+    qc = np.array([-1.0, 0.0, 1.0])
+    P = np.empty((3, 3))
+    p = np.empty(3)
+    q = np.empty(3)
+    n = np.empty(3)
+    Jn = np.empty((3, 9))
+    dN = np.empty(9)
+    u = np.empty((3, 3))
+    L = np.empty(3)
+    for f in range(m):
+        for i in range(3):
+            for c in range(3):
+                P[i, c] = x[tris[f, i], c]
+        for c in range(3):
+            p[c] = P[1, c] - P[0, c]
+            q[c] = P[2, c] - P[0, c]
+        _cross_into(n, 0, p, q)
+        N = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            for c in range(3):
+                u[i, c] = P[k, c] - P[j, c]
+            L[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+            h[f, i] = N / L[i]
+        if order < 1:
+            continue
+        n0, n1, n2 = n[0] / N, n[1] / N, n[2] / N
+        _cross_rows(Jn, 0, p, q, pc, qc)
+        for j in range(9):
+            s = 0.0  # einsum's sum starts from +0.0 (a sum of −0 terms is +0)
+            s += n0 * Jn[0, j]
+            s += n1 * Jn[1, j]
+            s += n2 * Jn[2, j]
+            dN[j] = s
+        for i in range(3):
+            for c in range(3):
+                u[i, c] = u[i, c] / L[i]
+            a, b = 3 * ((i + 1) % 3), 3 * ((i + 2) % 3)
+            s = N / (L[i] * L[i])
+            for j in range(9):
+                dh[f, i, j] = dN[j] / L[i]
+            for c in range(3):
+                dh[f, i, a + c] = dN[a + c] / L[i] - s * -u[i, c]
+                dh[f, i, b + c] = dN[b + c] / L[i] - s * u[i, c]
+
+
+@_njit
+def reduced_coordinates(dh, gpsi, fe, side, slot_ic, gpsi_ic, uses_phi, sign, slot_index, side_perm, U):
+    """`bending.FaceSFF`'s reduced coordinates into U (m, 6, 21), zero on entry: the altitudes'
+    gradients dh (m, 3, 9) in rows 0–2, and in row 3 + i the gradient of slot i's angle, the edge's
+    ψ gradient gpsi (e, 12) (or a clamped interior edge's own side's, gpsi_ic (k, 2, 12), where
+    slot_ic (m, 3) ≥ 0), taken in the face's side order (side_perm where side (m, 3) is 1), at the
+    slot's dofs slot_index (3, 12), and the edge dof's ±1 (sign where uses_phi). Copies alone."""
+    m = fe.shape[0]
+    for f in range(m):
+        for r in range(3):
+            for j in range(9):
+                U[f, r, j] = dh[f, r, j]
+        for i in range(3):
+            e, s, k = fe[f, i], side[f, i], slot_ic[f, i]
+            for t in range(12):
+                src = side_perm[t] if s == 1 else t
+                U[f, 3 + i, slot_index[i, t]] = gpsi_ic[k, s, src] if k >= 0 else gpsi[e, src]
+            U[f, 3 + i, 18 + i] = sign[f, i] if uses_phi[f, i] else 0.0
 
 
 @_njit

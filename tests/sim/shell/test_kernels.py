@@ -119,3 +119,58 @@ def test_the_scatter_is_np_bincount_bit_for_bit(monkeypatch):
     assert got.data.tobytes() == want.data.tobytes()
     got, want = both(monkeypatch, lambda: energy.pattern().assemble(H[0]))
     assert got.data.tobytes() == want.data.tobytes()
+
+
+def test_the_altitudes_and_reduced_coordinates_are_numpy_s_bytes(monkeypatch):
+    """kernels.altitudes and kernels.reduced_coordinates repeat numpy's operations in numpy's order
+    (FaceSFF's rows of ∇h and of the slots' angle gradients are copies), so they give its bytes:
+    compared with the edges' angles held fixed (those differ at round-off, above) on free, clamped,
+    box-clamped (a clamped interior edge) and cut sheets, and on random and flat triangles."""
+    rng = np.random.default_rng(11)
+    for flat in (False, True):
+        x = rng.normal(size=(40, 3))
+        if flat:
+            x[:, 2] = 0.0  # −0 and +0 zeros: the sums must start where numpy's do
+        tris = np.array([rng.choice(40, 3, replace=False) for _ in range(60)])
+        for order in (0, 1):
+            got, want = both(monkeypatch, lambda: bending.face_altitudes(x, tris, order)[:2])
+            assert got[0].tobytes() == want[0].tobytes()
+            assert order == 0 or got[1].tobytes() == want[1].tobytes()
+    for case in sorted(ENERGIES):
+        energy = ENERGIES[case]()
+        x, phi = energy.split(random_state(energy, np.random.default_rng(12), bend=5.0))
+        args = (x, energy.topology, energy.clamped, energy.directors, 2)
+        angles, clamped = bending.edge_angles(*args), bending.clamped_interior_angles(*args)
+        monkeypatch.setattr(bending, "edge_angles", lambda *a: angles)
+        monkeypatch.setattr(bending, "clamped_interior_angles", lambda *a: clamped)
+        got, want = both(monkeypatch, lambda: bending.FaceSFF(x, phi, energy.tris, energy.topology, energy.clamped,
+                                                              energy.directors, 2))
+        for name in ("U", "L", "II", "h"):
+            assert getattr(got, name).tobytes() == getattr(want, name).tobytes(), (case, name)
+        monkeypatch.undo()
+        if case == "box":
+            assert len(clamped[0])  # the box's border: a clamped interior edge takes its own angles
+
+
+def test_the_dihedral_kernel_skips_only_exact_zeros():
+    """The dihedral kernel's sums run over the Jacobian's nonzero rows alone; the rows it keeps are
+    every row where a perturbed stencil's Jacobian can be nonzero, checked against the full (9, 12)
+    Jacobian formed the long way (∂(v, w, a)/∂(x_a, x_b, x_o0, x_o1) by finite differences)."""
+    nz, n_nz = kernels._jacobian_nonzeros()
+    keep = np.zeros((9, 12), dtype=bool)
+    for j in range(12):
+        keep[nz[j, :n_nz[j]], j] = True
+    rng = np.random.default_rng(13)
+    X = rng.normal(size=(4, 3))
+
+    def vwa(X):
+        xa, xb, x0, x1 = X
+        return np.concatenate([np.cross(xa - x0, xb - x0), np.cross(xb - x1, xa - x1), xb - xa])
+
+    J = np.zeros((9, 12))
+    for j in range(12):
+        d = np.zeros(12)
+        d[j] = 1e-6
+        J[:, j] = (vwa(X + d.reshape(4, 3)) - vwa(X - d.reshape(4, 3))) / 2e-6
+    assert np.all(np.abs(J[~keep]) < 1e-12)  # what it skips is zero
+    assert np.all(np.abs(J[keep]) > 1e-6)  # and every row it keeps is used (random positions: no zero there)
