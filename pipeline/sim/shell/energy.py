@@ -322,7 +322,6 @@ class ShellEnergy:
         gauss_newton = partial(_gauss_newton_pair, K.copy(), Hm, sff.U) if fallback else None
         if mode != "gauss-newton":
             K += sff.rank_coefficients(w)
-        H = np.transpose(sff.U, (0, 2, 1)) @ (K @ sff.U)
         He = None
         if mode == "gauss-newton":
             Hm = project_psd(Hm)
@@ -330,20 +329,21 @@ class ShellEnergy:
             Hm = sff.plus_altitude_part(Hm, w)
             b = sff.angle_weights(w)
             if mode == "eigen":
+                H = np.transpose(sff.U, (0, 2, 1)) @ (K @ sff.U)
                 H += sff.angle_part_embedded(b)
-            else:  # once per edge: Σ over its faces of b, times the edge's ψ Hessian
-                be = np.bincount(self.topology.face_edges.ravel(), weights=b.ravel(), minlength=self.n_edges)
-                He = be[:, None, None] * sff.psi_hessian
-                ic = sff.clamped_interior
-                if len(ic):  # each side's face has its own clamp angle: Σ_s b_s ∇²ψ_s
-                    fe, side, bf = self.topology.face_edges.ravel(), self.topology.face_side.ravel(), b.ravel()
-                    b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic]
-                              for s in (0, 1))
-                    Hic = sff.clamped_interior_hessian
-                    He[ic] = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
-        H[:, :9, :9] += Hm
-        if mode == "eigen":
-            H = project_psd(H)
+                H[:, :9, :9] += Hm
+                return Em, Eb, g, (project_psd(H), None)
+            # once per edge: Σ over its faces of b, times the edge's ψ Hessian
+            be = np.bincount(self.topology.face_edges.ravel(), weights=b.ravel(), minlength=self.n_edges)
+            He = be[:, None, None] * sff.psi_hessian
+            ic = sff.clamped_interior
+            if len(ic):  # each side's face has its own clamp angle: Σ_s b_s ∇²ψ_s
+                fe, side, bf = self.topology.face_edges.ravel(), self.topology.face_side.ravel(), b.ravel()
+                b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic]
+                          for s in (0, 1))
+                Hic = sff.clamped_interior_hessian
+                He[ic] = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
+        H = reduced_hessian(sff.U, K, Hm)
         if fallback:
             return Em, Eb, g, (H, He), gauss_newton
         return Em, Eb, g, (H, He)
@@ -411,9 +411,22 @@ class ShellEnergy:
 def _gauss_newton_pair(K: np.ndarray, Hm: np.ndarray, U: np.ndarray) -> tuple:
     """element_terms' Hessian pair for project="gauss-newton" from its parts: K (m, 6, 6) = ∇IIᵀ Q ∇II
     in the reduced coordinates U (m, 6, 21), Hm (m, 9, 9) the exact membrane Hessian."""
+    return reduced_hessian(U, K, project_psd(Hm)), None
+
+
+def reduced_hessian(U: np.ndarray, K: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """(m, 21, 21) Uᵀ (K U) per face with base (m, 9, 9) added on the corners' block: the face part
+    of the Hessian from the bending's reduced coordinates U (m, 6, 21) (`bending.FaceSFF`), K (m, 6,
+    6) and base the membrane's (and the altitudes') Hessian. numpy's two batched products, or where
+    numba runs on a CPU with FMA the compiled loop that sums as BLAS does (`kernels.reduced_hessian`:
+    the same bytes on this project's machines, a third of the time)."""
+    if kernels.AVAILABLE and kernels.FMA:
+        out = np.empty((len(U), U.shape[2], U.shape[2]))
+        kernels.reduced_hessian(np.ascontiguousarray(U), np.ascontiguousarray(K), np.ascontiguousarray(base), out)
+        return out
     H = np.transpose(U, (0, 2, 1)) @ (K @ U)
-    H[:, :9, :9] += project_psd(Hm)
-    return H, None
+    H[:, :9, :9] += base
+    return H
 
 
 def _projection(project) -> str:

@@ -40,8 +40,42 @@ except ImportError:  # the optional `fast` extra is not installed: the numpy for
 AVAILABLE = numba is not None
 
 
+def _host_has_fma() -> bool:
+    if not AVAILABLE:
+        return False
+    import llvmlite.binding as llvm
+
+    return bool(llvm.get_host_cpu_features().get("fma", False))
+
+
+# The fused multiply-add that BLAS's dgemm kernels accumulate with: where the CPU has one (every x86
+# CPU since 2013), `reduced_hessian` sums in numpy's order with it and gives numpy's bits.
+FMA = _host_has_fma()
+
+
 def _njit(f):
     return numba.njit(cache=True, nogil=True)(f) if AVAILABLE else f
+
+
+if AVAILABLE:
+    from llvmlite import ir as _ir
+    from numba.core import cgutils as _cgutils
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _fma(typingctx, a, b, c):
+        """a × b + c rounded once (LLVM's llvm.fma.f64: one instruction where the CPU has FMA)."""
+        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+        def codegen(context, builder, signature, args):
+            d = _ir.DoubleType()
+            fn = _cgutils.get_or_insert_function(builder.module, _ir.FunctionType(d, [d, d, d]), "llvm.fma.f64")
+            return builder.call(fn, args)
+
+        return sig, codegen
+else:
+    def _fma(a, b, c):
+        raise NotImplementedError("the fused multiply-add kernel needs numba")
 
 
 def _inline(f):
@@ -253,6 +287,35 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
         for i in range(12):
             for j in range(12):
                 hess[e, i, j] = 0.5 * Hl[i, j]
+
+
+@_njit
+def reduced_hessian(U, K, base, out):
+    """out (m, 21, 21) = Uᵀ (K U) per face, plus base (m, 9, 9) on the corners' block: the face part
+    of the bending Hessian from its reduced coordinates U (m, 6, 21) (`bending.FaceSFF`), K (m, 6, 6),
+    base the membrane's and the altitudes' Hessian. numpy forms the two products in BLAS (one dgemm
+    call per face, most of the cost: 27 against 9 ms for this loop at 10k triangles), whose kernels
+    sum each entry from +0.0 over k in order by fused multiply-adds; so does this loop, every zero
+    of U included, and where the CPU has FMA (`FMA`) and BLAS uses it, its bytes are numpy's
+    (tests/sim/shell/test_kernels.py)."""
+    m = U.shape[0]
+    KU = np.empty((6, 21))
+    for f in range(m):
+        for r in range(6):
+            for j in range(21):
+                s = 0.0
+                for k in range(6):
+                    s = _fma(K[f, r, k], U[f, k, j], s)
+                KU[r, j] = s
+        for a in range(21):
+            for b in range(21):
+                s = 0.0
+                for k in range(6):
+                    s = _fma(U[f, k, a], KU[k, b], s)
+                out[f, a, b] = s
+        for a in range(9):
+            for b in range(9):
+                out[f, a, b] += base[f, a, b]
 
 
 @_njit

@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.sim.fem import plane_stress_matrix
 from pipeline.sim.shell import bending, kernels
-from pipeline.sim.shell.energy import ShellEnergy
+from pipeline.sim.shell.energy import ShellEnergy, reduced_hessian
 from pipeline.sim.shell.membrane import membrane_terms
 from tests.sim.shell.cases import E, NU, mesh_of
 from tests.sim.shell.test_derivatives import random_state, small_energy
@@ -174,3 +174,30 @@ def test_the_dihedral_kernel_skips_only_exact_zeros():
         J[:, j] = (vwa(X + d.reshape(4, 3)) - vwa(X - d.reshape(4, 3))) / 2e-6
     assert np.all(np.abs(J[~keep]) < 1e-12)  # what it skips is zero
     assert np.all(np.abs(J[keep]) > 1e-6)  # and every row it keeps is used (random positions: no zero there)
+
+
+def test_the_compiled_reduced_hessian_sums_as_blas_does(monkeypatch):
+    """kernels.reduced_hessian (Uᵀ (K U) + the corners' block) against numpy's two batched products:
+    to round-off always, and where this machine's BLAS sums by fused multiply-adds in order (probed
+    on random matrices: so it does on this project's machines), to the byte on the reduced
+    coordinates of free, clamped, box-clamped and cut sheets, whose exact zeros test the sums'
+    start (+0.0) too."""
+    if not kernels.FMA:
+        pytest.skip("the CPU has no fused multiply-add: numpy's products run")
+    rng = np.random.default_rng(15)
+    U, K, base = rng.normal(size=(50, 6, 21)), rng.normal(size=(50, 6, 6)), rng.normal(size=(50, 9, 9))
+    got, want = both(monkeypatch, lambda: reduced_hessian(U, K, base))
+    assert_close(got, want, rtol=1e-14)
+    blas_fma = got.tobytes() == want.tobytes()
+    for case in sorted(ENERGIES):
+        energy = ENERGIES[case]()
+        x, phi = energy.split(random_state(energy, np.random.default_rng(16), bend=5.0))
+        sff = bending.FaceSFF(x, phi, energy.tris, energy.topology, energy.clamped, energy.directors, 2)
+        assert np.any(sff.U == 0.0)
+        m = len(energy.tris)
+        K = np.transpose(sff.L, (0, 2, 1)) @ energy.Q @ sff.L + sff.rank_coefficients(rng.normal(size=(m, 3)))
+        base = rng.normal(size=(m, 9, 9))
+        got, want = both(monkeypatch, lambda: reduced_hessian(sff.U, K, base))
+        assert_close(got, want, rtol=1e-14)
+        if blas_fma:
+            assert got.tobytes() == want.tobytes(), case
