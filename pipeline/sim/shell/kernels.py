@@ -10,7 +10,7 @@ face keeps its small matrices in cache. Measured at 10k triangles on this projec
 numpy then numba: the edges' angles with their Hessians 204 → 23 ms, the membrane 23 → 3 ms, the
 altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exact Hessian 161 → 77 ms
 (README "Performance"). Later, with the bits kept: the angles' Hessians summing over the Jacobian's
-nonzero rows alone 27.2 → 19.0 ms, the altitudes with their gradients 4.0 → 1.1 ms (1.5 → 0.2 ms
+nonzero rows alone, as vector updates, 27.2 → 14.4 ms, the altitudes with their gradients 4.0 → 1.1 ms (1.5 → 0.2 ms
 without), the second fundamental form's reduced coordinates 3.7 → 1.3 ms.
 
 The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
@@ -260,23 +260,28 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
         for r in range(3):
             for c in range(3):
                 H9[6 + r, 6 + c] -= f * ((1.0 if r == c else 0.0) - ah[r] * ah[c])
-        # Jᵀ H9 J, then the normals' second derivatives Σ_c g_c ∇²v_c and Σ_c g_c ∇²w_c; the sums
-        # run over J's nonzero rows of each column alone (nz), in ascending order
-        for i in range(9):
-            for j in range(12):
-                s = 0.0
-                for t in range(n_nz[j]):
-                    l = nz[j, t]  # noqa: E741
-                    s += H9[i, l] * J[l, j]
-                T[i, j] = s
+        # Jᵀ H9 J, then the normals' second derivatives Σ_c g_c ∇²v_c and Σ_c g_c ∇²w_c. Each sum
+        # runs from +0.0 over J's nonzero rows of its column alone (nz), in ascending order, as
+        # vector updates across the other index (H9 is symmetric to the bit: its entries are formed
+        # in mirrored pairs, so its rows are its columns)
+        for j in range(12):
+            for i in range(9):
+                T[i, j] = 0.0
+            for t in range(n_nz[j]):
+                l = nz[j, t]  # noqa: E741
+                c = J[l, j]
+                for i in range(9):
+                    T[i, j] += H9[l, i] * c
         for i in range(12):
             for j in range(i, 12):
-                s = 0.0
-                for t in range(n_nz[i]):
-                    l = nz[i, t]  # noqa: E741
-                    s += J[l, i] * T[l, j]
-                Hl[i, j] = s
-                Hl[j, i] = s
+                Hl[i, j] = 0.0
+            for t in range(n_nz[i]):
+                l = nz[i, t]  # noqa: E741
+                c = J[l, i]
+                for j in range(i, 12):
+                    Hl[i, j] += c * T[l, j]
+            for j in range(i + 1, 12):
+                Hl[j, i] = Hl[i, j]
         for c in range(3):
             gv[c] = g9[c]
             gw[c] = g9[3 + c]
