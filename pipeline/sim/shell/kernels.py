@@ -398,6 +398,19 @@ def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energ
                     H[f, 3 * i + c, 3 * j + c] += geo
 
 
+@_inline
+def _corners(x, tris, f, P, p, q, n):
+    """Face f's corners into P (3, 3), p = P₁ − P₀, q = P₂ − P₀ and n = p × q; returns |n|."""
+    for i in range(3):
+        for c in range(3):
+            P[i, c] = x[tris[f, i], c]
+    for c in range(3):
+        p[c] = P[1, c] - P[0, c]
+        q[c] = P[2, c] - P[0, c]
+    _cross_into(n, 0, p, q)
+    return np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+
+
 @_njit
 def altitudes(x, tris, order, h, dh):
     """`bending._altitudes`' altitudes h_i = |n| / L_i into h (m, 3) and, for order ≥ 1, their
@@ -418,14 +431,7 @@ def altitudes(x, tris, order, h, dh):
     u = np.empty((3, 3))
     L = np.empty(3)
     for f in range(m):
-        for i in range(3):
-            for c in range(3):
-                P[i, c] = x[tris[f, i], c]
-        for c in range(3):
-            p[c] = P[1, c] - P[0, c]
-            q[c] = P[2, c] - P[0, c]
-        _cross_into(n, 0, p, q)
-        N = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        N = _corners(x, tris, f, P, p, q, n)
         for i in range(3):
             j, k = (i + 1) % 3, (i + 2) % 3
             for c in range(3):
@@ -496,14 +502,7 @@ def altitude_hessian(x, tris, coef, base, out):
     g = np.empty(3)
     H = np.empty((9, 9))
     for f in range(m):
-        for i in range(3):
-            for c in range(3):
-                P[i, c] = x[tris[f, i], c]
-        for c in range(3):
-            p[c] = P[1, c] - P[0, c]
-            q[c] = P[2, c] - P[0, c]
-        _cross_into(n, 0, p, q)
-        N = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        N = _corners(x, tris, f, P, p, q, n)
         for c in range(3):
             n[c] /= N  # n̂ from here on
         for i in range(3):
