@@ -397,7 +397,7 @@ class FaceSFF:
         sec2 = 1.0 + tan * tan
         self.sec2 = sec2
         U = np.zeros((m, 6, N_LOCAL))
-        if kernels.AVAILABLE:  # the same copies in one pass (this constructor's own work at 10k: 1.3 against 3.7 ms)
+        if kernels.AVAILABLE:  # the same copies in one pass (this method's own work at 10k: 1.3 against 3.7 ms)
             kernels.reduced_coordinates(dh, gpsi, fe, side, slot_ic, gpsi_ic if len(ic) else np.zeros((1, 2, 12)),
                                         uses_phi, sign, np.array(_SLOT_INDEX), _SIDE_PERM, U)
             self._set_l(U, h, tan, sec2)

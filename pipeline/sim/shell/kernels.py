@@ -1,17 +1,18 @@
 """Compiled kernels of the shell's element pass (numba, the optional `fast` extra): the interior
 edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over the edge stencils, the
 membrane's energy, gradient and Hessian per face, the altitudes with their gradients and their
-part of the bending Hessian, the second fundamental form's reduced coordinates, and the scatter of
-element matrices into the Hessian's CSR data.
+part of the bending Hessian, the second fundamental form's reduced coordinates, the face Hessian's
+product Uᵀ (K U), and the scatter of element matrices into the Hessian's CSR data.
 
 Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
 stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
 face keeps its small matrices in cache. Measured at 10k triangles on this project's 2-core machine,
 numpy then numba: the edges' angles with their Hessians 204 → 23 ms, the membrane 23 → 3 ms, the
 altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exact Hessian 161 → 77 ms
-(README "Performance"). Later, with the bits kept: the angles' Hessians summing over the Jacobian's
-nonzero rows alone, as vector updates, 27.2 → 14.4 ms, the altitudes with their gradients 4.0 → 1.1 ms (1.5 → 0.2 ms
-without), the second fundamental form's reduced coordinates 3.7 → 1.3 ms.
+(README "Performance"). Later, with the bits kept: the angles' Hessians summed over the Jacobian's
+nonzero rows alone, as vector updates, 27.2 → 14.4 ms; the altitudes with their gradients 4.0 →
+1.1 ms (1.5 → 0.2 ms without); the second fundamental form's reduced coordinates 3.7 → 1.3 ms; the
+face Hessian's Uᵀ (K U) 26.8 → 8.6 ms.
 
 The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
 face normals in `bending._composed_angle`, `bending._altitudes`' contraction, `membrane.
@@ -20,10 +21,11 @@ their numbers agree with numpy's to round-off, not bit for bit (the altitudes an
 coordinates excepted: they repeat numpy's operations in its order, and give its bits); the tests
 compare the two (tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The
 dihedral kernel's bits did not change when its sums came to skip the Jacobian's exact zeros (a sum
-from +0.0 is the same without them; tested on 600 random, flat and grid stencils, and the shipped
-shell scenes kept their bytes). The scatter sums
-each data entry's contributions in the order `np.bincount` does (element by element, face part then
-edge part added), so it gives numpy's bytes exactly.
+from +0.0 is the same without them; checked on 600 random, flat and grid stencils, and the shipped
+shell scenes kept their bytes). The scatter sums each data entry's contributions in the order
+`np.bincount` does (element by element, face part then edge part added), so it gives numpy's bytes
+exactly; `reduced_hessian` sums as BLAS's dgemm kernel does, and gives numpy's bytes where that
+kernel accumulates by fused multiply-adds (probed by the tests).
 
 Without numba (`AVAILABLE` False) the numpy code runs; the bytes of a simulation then differ at
 round-off from a run with it, as they do between CHOLMOD and SuperLU.

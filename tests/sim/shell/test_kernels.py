@@ -1,8 +1,9 @@
 """The compiled element pass (pipeline.sim.shell.kernels, numba) against the numpy formulation it
 replaces, which stays the reference (and runs where numba is not installed): the same energies,
 gradients and Hessians to round-off on bent, stretched states with free, clamped and box-clamped
-edges and a cut sheet, every projection, a given mixed stress; the scatter is np.bincount's bytes.
-The finite-difference checks (test_derivatives.py) run on both passes."""
+edges and a cut sheet, every projection, a given mixed stress; the scatter is np.bincount's bytes,
+the altitudes and the reduced coordinates numpy's, and Uᵀ (K U) numpy's where BLAS sums by fused
+multiply-adds. The finite-difference checks (test_derivatives.py) run on both passes."""
 from __future__ import annotations
 
 import numpy as np
