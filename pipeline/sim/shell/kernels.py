@@ -43,7 +43,7 @@ AVAILABLE = numba is not None
 
 
 def _host_has_fma() -> bool:
-    if not AVAILABLE:
+    if not AVAILABLE or numba.config.DISABLE_JIT:  # an intrinsic runs compiled only
         return False
     import llvmlite.binding as llvm
 
