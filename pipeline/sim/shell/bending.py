@@ -344,8 +344,10 @@ def face_altitudes(x: np.ndarray, tris: np.ndarray, order: int):
     kernels.altitudes(np.ascontiguousarray(x, dtype=np.float64), tris, order, h, dh)
     contract = None
     if order >= 2:
+        P = [x[tris[:, k]] for k in range(3)]  # the corners now (x may be a view of an iterate)
+
         def contract(c: np.ndarray) -> np.ndarray:
-            return _altitudes([x[tris[:, k]] for k in range(3)], 2)[2](c)
+            return _altitudes(P, 2)[2](c)
     return h, dh if order >= 1 else None, contract
 
 
