@@ -401,8 +401,9 @@ def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energ
 
 
 @_inline
-def _corners(x, tris, f, P, p, q, n):
-    """Face f's corners into P (3, 3), p = P₁ − P₀, q = P₂ − P₀ and n = p × q; returns |n|."""
+def _corners(x, tris, f, P, p, q, n, u, L):
+    """Face f's corners into P (3, 3), p = P₁ − P₀, q = P₂ − P₀, n = p × q, the lengths L (3,) of
+    its edges i (from corner i + 1 to corner i + 2) and their directions u (3, 3); returns |n|."""
     for i in range(3):
         for c in range(3):
             P[i, c] = x[tris[f, i], c]
@@ -410,6 +411,13 @@ def _corners(x, tris, f, P, p, q, n):
         p[c] = P[1, c] - P[0, c]
         q[c] = P[2, c] - P[0, c]
     _cross_into(n, 0, p, q)
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        for c in range(3):
+            u[i, c] = P[k, c] - P[j, c]
+        L[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+        for c in range(3):
+            u[i, c] = u[i, c] / L[i]
     return np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
 
 
@@ -433,12 +441,8 @@ def altitudes(x, tris, order, h, dh):
     u = np.empty((3, 3))
     L = np.empty(3)
     for f in range(m):
-        N = _corners(x, tris, f, P, p, q, n)
+        N = _corners(x, tris, f, P, p, q, n, u, L)
         for i in range(3):
-            j, k = (i + 1) % 3, (i + 2) % 3
-            for c in range(3):
-                u[i, c] = P[k, c] - P[j, c]
-            L[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
             h[f, i] = N / L[i]
         if order < 1:
             continue
@@ -451,8 +455,6 @@ def altitudes(x, tris, order, h, dh):
             s += n2 * Jn[2, j]
             dN[j] = s
         for i in range(3):
-            for c in range(3):
-                u[i, c] = u[i, c] / L[i]
             a, b = 3 * ((i + 1) % 3), 3 * ((i + 2) % 3)
             s = N / (L[i] * L[i])
             for j in range(9):
@@ -504,18 +506,9 @@ def altitude_hessian(x, tris, coef, base, out):
     g = np.empty(3)
     H = np.empty((9, 9))
     for f in range(m):
-        N = _corners(x, tris, f, P, p, q, n)
+        N = _corners(x, tris, f, P, p, q, n, u, L)
         for c in range(3):
             n[c] /= N  # n̂ from here on
-        for i in range(3):
-            j, k = (i + 1) % 3, (i + 2) % 3
-            s = 0.0
-            for c in range(3):
-                u[i, c] = P[k, c] - P[j, c]
-                s += u[i, c] * u[i, c]
-            L[i] = np.sqrt(s)
-            for c in range(3):
-                u[i, c] /= L[i]
         _cross_rows(Jn, 0, p, q, pc, qc)
         for j in range(9):
             dN[j] = n[0] * Jn[0, j] + n[1] * Jn[1, j] + n[2] * Jn[2, j]
