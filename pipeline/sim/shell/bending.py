@@ -280,6 +280,7 @@ def _face_slot_index() -> list:
 
 
 _SLOT_INDEX = _face_slot_index()
+_SLOT_INDEX_ARRAY = np.array(_SLOT_INDEX)  # (3, 12), for the compiled kernels
 _SIDE_PERM = np.array([3, 4, 5, 0, 1, 2, 9, 10, 11, 6, 7, 8])  # (a, b, o0, o1) → (b, a, o1, o0)
 
 
@@ -401,7 +402,7 @@ class FaceSFF:
         U = np.zeros((m, 6, N_LOCAL))
         if kernels.AVAILABLE:  # the same copies in one pass (this method's own work at 10k: 1.3 against 3.7 ms)
             kernels.reduced_coordinates(dh, gpsi, fe, side, slot_ic, gpsi_ic if len(ic) else np.zeros((1, 2, 12)),
-                                        uses_phi, sign, np.array(_SLOT_INDEX), _SIDE_PERM, U)
+                                        uses_phi, sign, _SLOT_INDEX_ARRAY, _SIDE_PERM, U)
             self._set_l(U, h, tan, sec2)
             return
         U[:, :3, :9] = dh
