@@ -38,8 +38,7 @@ import scipy.sparse as sp
 from pipeline.sim.fem import shape_gradients
 from pipeline.sim.solver import diagonal_positions
 from pipeline.sim.shell import bending, kernels
-from pipeline.sim.shell.membrane import (deformation_gradient, green_strain, linearized_strain, membrane_terms,
-                                         second_piola)
+from pipeline.sim.shell.membrane import membrane_terms, second_piola, strain
 from pipeline.geometry import vertex_normals
 from pipeline.sim.shell.topology import ShellTopology, carry_edge_dofs, shell_topology
 
@@ -381,15 +380,15 @@ class ShellEnergy:
     def membrane_stress(self, x: np.ndarray) -> np.ndarray:
         """(m, 3) second Piola–Kirchhoff stress [S11, S22, S12], Pa, in the rest (sheet) frame."""
         x = np.asarray(x, dtype=np.float64).reshape(self.n_vertices, 3)
-        return second_piola(green_strain(deformation_gradient(x, self.tris, self.grad)), self.D)
+        return second_piola(strain(x, self.tris, self.grad), self.D)
 
     def linearized_stress(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-        """(m, 3) Pa, D times the Green strain at x + dx to first order in dx (`membrane.
-        linearized_strain`; positions and displacements (n, 3) or flat, m): the stress Newton's
-        mixed iterations predict for a step dx."""
+        """(m, 3) Pa, D times the Green strain at x + dx to first order in dx (`membrane.strain`, the
+        bits of `membrane.linearized_strain`; positions and displacements (n, 3) or flat, m): the
+        stress Newton's mixed iterations predict for a step dx."""
         x = np.asarray(x, dtype=np.float64).reshape(self.n_vertices, 3)
         dx = np.asarray(dx, dtype=np.float64).reshape(self.n_vertices, 3)
-        return second_piola(linearized_strain(x, dx, self.tris, self.grad), self.D)
+        return second_piola(strain(x, self.tris, self.grad, dx), self.D)
 
     def curvature(self, q: np.ndarray) -> np.ndarray:
         """(m, 3) κ = [K11, K22, 2 K12], 1/m, the rest-frame curvature (K = +∇∇w for a deflection w

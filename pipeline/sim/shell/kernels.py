@@ -2,7 +2,8 @@
 edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over the edge stencils, the
 membrane's energy, gradient and Hessian per face, the altitudes with their gradients and their
 part of the bending Hessian, the second fundamental form's reduced coordinates, the face Hessian's
-product Uᵀ (K U), and the scatter of element matrices into the Hessian's CSR data.
+product Uᵀ (K U), the scatter of element matrices into the Hessian's CSR data, and the membrane
+strains.
 
 Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
 stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
@@ -12,13 +13,14 @@ altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exac
 (README "Performance"). Later, with the bits kept: the angles' Hessians summed over the Jacobian's
 nonzero rows alone, as vector updates, 27.2 → 14.4 ms; the altitudes with their gradients 4.0 →
 1.1 ms (1.5 → 0.2 ms without); the second fundamental form's reduced coordinates 3.7 → 1.3 ms; the
-face Hessian's Uᵀ (K U) 26.8 → 8.6 ms.
+face Hessian's Uᵀ (K U) 26.8 → 8.6 ms; the membrane strains (linearized) 7.5 → 0.3 ms.
 
 The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
 face normals in `bending._composed_angle`, `bending._altitudes`' contraction, `membrane.
 membrane_terms`), term by term, but sum in other orders (a loop where numpy's matmul calls BLAS), so
-their numbers agree with numpy's to round-off, not bit for bit (the altitudes and the reduced
-coordinates excepted: they repeat numpy's operations in its order, and give its bits); the tests
+their numbers agree with numpy's to round-off, not bit for bit (the altitudes, the reduced
+coordinates and the strains excepted: they repeat numpy's operations in its order, and give its
+bits); the tests
 compare the two (tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The
 dihedral kernel's bits did not change when its sums came to skip the Jacobian's exact zeros (a sum
 from +0.0 is the same without them; checked on 600 random, flat and grid stencils, and the shipped
@@ -398,6 +400,50 @@ def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energ
                        + grad[f, i, 1] * (t2 * grad[f, j, 0] + t1 * grad[f, j, 1])) * w
                 for c in range(3):
                     H[f, 3 * i + c, 3 * j + c] += geo
+
+
+@_njit
+def green_strains(x, dx, tris, grad, linearized, out):
+    """`membrane.green_strain(membrane.deformation_gradient(x))` into out (m, 3), or with
+    `linearized` `membrane.linearized_strain(x, dx)`: numpy's operations in numpy's order (each of
+    F's, δF's, FᵀF's and Fᵀ δF's sums from +0.0 over its corners or components, as einsum's), so the
+    bits are numpy's (tests/sim/shell/test_kernels.py compares the bytes)."""
+    F = np.empty((3, 2))
+    dF = np.empty((3, 2))
+    for f in range(tris.shape[0]):
+        for c in range(3):
+            for a in range(2):
+                s = 0.0
+                t = 0.0
+                for i in range(3):
+                    s += x[tris[f, i], c] * grad[f, i, a]
+                    if linearized:
+                        t += dx[tris[f, i], c] * grad[f, i, a]
+                F[c, a] = s
+                dF[c, a] = t
+        c00 = 0.0
+        c11 = 0.0
+        c01 = 0.0
+        for c in range(3):
+            c00 += F[c, 0] * F[c, 0]
+            c11 += F[c, 1] * F[c, 1]
+            c01 += F[c, 0] * F[c, 1]
+        out[f, 0] = 0.5 * (c00 - 1.0)
+        out[f, 1] = 0.5 * (c11 - 1.0)
+        out[f, 2] = c01
+        if linearized:
+            d00 = 0.0
+            d11 = 0.0
+            d01 = 0.0
+            d10 = 0.0
+            for c in range(3):
+                d00 += F[c, 0] * dF[c, 0]
+                d11 += F[c, 1] * dF[c, 1]
+                d01 += F[c, 0] * dF[c, 1]
+                d10 += F[c, 1] * dF[c, 0]
+            out[f, 0] += d00
+            out[f, 1] += d11
+            out[f, 2] += d01 + d10
 
 
 @_inline

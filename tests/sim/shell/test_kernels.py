@@ -2,8 +2,8 @@
 replaces, which stays the reference (and runs where numba is not installed): the same energies,
 gradients and Hessians to round-off on bent, stretched states with free, clamped and box-clamped
 edges and a cut sheet, every projection, a given mixed stress; the scatter is np.bincount's bytes,
-the altitudes and the reduced coordinates numpy's, and Uᵀ (K U) numpy's where BLAS sums by fused
-multiply-adds. The finite-difference checks (test_derivatives.py) run on both passes."""
+the altitudes, the reduced coordinates and the membrane strains numpy's, and Uᵀ (K U) numpy's where
+BLAS sums by fused multiply-adds. The finite-difference checks (test_derivatives.py) run on both passes."""
 from __future__ import annotations
 
 import numpy as np
@@ -151,6 +151,24 @@ def test_the_altitudes_and_reduced_coordinates_are_numpy_s_bytes(monkeypatch):
         monkeypatch.undo()
         if case == "box":
             assert len(clamped[0])  # the box's border: a clamped interior edge takes its own angles
+
+
+def test_the_strains_and_stresses_are_numpy_s_bytes(monkeypatch):
+    """kernels.green_strains repeats numpy's operations in numpy's order, so the membrane stress and
+    the mixed iterations' linearized stress (ShellEnergy.membrane_stress, .linearized_stress) are
+    numpy's bytes: on free, clamped, box-clamped and cut sheets bent and stretched, flat and at rest
+    (whose −0 and +0 zeros test where the sums start), and with random displacements."""
+    rng = np.random.default_rng(13)
+    for case in sorted(ENERGIES):
+        energy = ENERGIES[case]()
+        bent = random_state(energy, np.random.default_rng(14), bend=5.0)[:3 * energy.n_vertices]
+        rest = np.column_stack([energy.rest, np.zeros(energy.n_vertices)]).ravel()
+        for x in (bent, rest, -rest):
+            dx = rng.normal(scale=1e-3, size=x.shape)
+            for f in (lambda: energy.membrane_stress(x), lambda: energy.linearized_stress(x, dx),
+                      lambda: energy.linearized_stress(x, np.zeros_like(x))):
+                got, want = both(monkeypatch, f)
+                assert got.tobytes() == want.tobytes(), case
 
 
 def test_the_dihedral_kernel_skips_only_exact_zeros():
