@@ -64,6 +64,39 @@ class Evaluation:
     projected: Callable[[], sp.csr_matrix] | None = None
 
 
+@dataclass(frozen=True, eq=False)
+class FacePart:
+    """The face part of a Hessian, not formed: Uᵀ (K U) per face over its 21 local dofs, plus `base`
+    (m, 9, 9) on the corners' block (`reduced_hessian`; U (m, 6, 21), K (m, 6, 6)). The compiled
+    scatter forms each face's matrix as it adds it in (`kernels.scatter_reduced`)."""
+
+    U: np.ndarray
+    K: np.ndarray
+    base: np.ndarray
+
+    def array(self) -> np.ndarray:
+        """(m, 21, 21)."""
+        return reduced_hessian(self.U, self.K, self.base)
+
+
+@dataclass(frozen=True, eq=False)
+class EdgePart:
+    """The edge part of a Hessian, not formed: weights[e] × ∇²ψ_e (`psi_hessian` (e, 12, 12) over the
+    edge stencils), the clamped interior edges `ic` (k,) taking `ic_hessian` (k, 12, 12) instead."""
+
+    weights: np.ndarray
+    psi_hessian: np.ndarray
+    ic: np.ndarray
+    ic_hessian: np.ndarray
+
+    def array(self) -> np.ndarray:
+        """(e, 12, 12)."""
+        He = self.weights[:, None, None] * self.psi_hessian
+        if len(self.ic):
+            He[self.ic] = self.ic_hessian
+        return He
+
+
 class ScatterPattern:
     """The CSR structure of the sum of (m, d, d) element matrices at (m, d) global dofs, and the
     position of every element entry in its data array, computed once (a sort of vertex/edge node
@@ -132,6 +165,10 @@ class ScatterPattern:
             data = np.bincount(self.positions.ravel(), weights=Ke.ravel(), minlength=self.nnz)
             if extra is not None:
                 data += np.bincount(extra[1].ravel(), weights=extra[0].ravel(), minlength=self.nnz)
+        return self.matrix(data)
+
+    def matrix(self, data: np.ndarray) -> sp.csr_matrix:
+        """The CSR matrix of this pattern with `data` (nnz,) (its index arrays copied)."""
         return sp.csr_matrix((data, self.indices.copy(), self.indptr.copy()), shape=(self.n_dofs, self.n_dofs))
 
 
@@ -289,8 +326,9 @@ class ShellEnergy:
     def element_terms(self, q: np.ndarray, order: int = 2, project: bool | str = True,
                       terms: tuple = TERMS, fallback: bool = False, stress: np.ndarray | None = None):
         """Per face: membrane energy (m,), bending energy (m,), gradient (m, 21) over `self.dofs`
-        and the Hessian as (face part (m, 21, 21) over `self.dofs`, edge part (e, 12, 12) over the
-        edge stencils `bending.edge_stencil` or None) (None above `order`); see `evaluate` for
+        and the Hessian as (face part over `self.dofs`, edge part over the edge stencils
+        `bending.edge_stencil` or None) (None above `order`), each a `FacePart` and an `EdgePart`
+        (project="eigen": a formed (m, 21, 21) array and None); see `evaluate` for
         `project`, `terms`. With `fallback` (order 2, project=False) a fifth item: a function
         giving the Gauss–Newton Hessian (project=True) as the same pair, from this pass's
         intermediates (the same operations on the same numbers: bit for bit). stress: (m, 3) Pa, the
@@ -334,15 +372,16 @@ class ShellEnergy:
                 return Em, Eb, g, (project_psd(H), None)
             # once per edge: Σ over its faces of b, times the edge's ψ Hessian
             be = np.bincount(self.topology.face_edges.ravel(), weights=b.ravel(), minlength=self.n_edges)
-            He = be[:, None, None] * sff.psi_hessian
             ic = sff.clamped_interior
+            Hic = np.zeros((0, 12, 12))
             if len(ic):  # each side's face has its own clamp angle: Σ_s b_s ∇²ψ_s
                 fe, side, bf = self.topology.face_edges.ravel(), self.topology.face_side.ravel(), b.ravel()
                 b0, b1 = (np.bincount(fe[side == s], weights=bf[side == s], minlength=self.n_edges)[ic]
                           for s in (0, 1))
                 Hic = sff.clamped_interior_hessian
-                He[ic] = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
-        H = reduced_hessian(sff.U, K, Hm)
+                Hic = b0[:, None, None] * Hic[:, 0] + b1[:, None, None] * Hic[:, 1]
+            He = EdgePart(be, sff.psi_hessian, ic, Hic)
+        H = FacePart(sff.U, K, Hm)
         if fallback:
             return Em, Eb, g, (H, He), gauss_newton
         return Em, Eb, g, (H, He)
@@ -373,8 +412,28 @@ class ShellEnergy:
                           projected=projected)
 
     def _assemble(self, H: tuple) -> sp.csr_matrix:
-        """The CSR Hessian of element_terms' (face part, edge part or None)."""
-        return self.pattern().assemble(H[0], None if H[1] is None else (H[1], self._edge_positions()))
+        """The CSR Hessian of element_terms' (face part, edge part or None): where the compiled
+        product gives numpy's bytes (`reduced_hessian`), the parts are formed as they are scattered
+        (`kernels.scatter_reduced`), else formed, then scattered."""
+        face, edge = H
+        pattern = self.pattern()
+        if kernels.AVAILABLE and kernels.FMA and isinstance(face, FacePart):
+            m, d = len(face.U), bending.N_LOCAL
+            ic_row = np.full(self.n_edges, -1, dtype=np.int64)
+            if edge is None:  # an empty edge part
+                edge = EdgePart(np.zeros(0), np.zeros((0, 12, 12)), ic_row[:0], np.zeros((0, 12, 12)))
+                positions = np.zeros((0, 12, 12), pattern.positions.dtype)
+            else:
+                ic_row[edge.ic] = np.arange(len(edge.ic))
+                positions = self._edge_positions()
+            data = kernels.scatter_reduced(
+                pattern.nnz, pattern.positions.reshape(m, d, d), *(np.ascontiguousarray(a) for a in (
+                    face.U, face.K, face.base, positions, edge.weights, edge.psi_hessian)),
+                ic_row, np.ascontiguousarray(edge.ic_hessian), len(positions) > 0)
+            return pattern.matrix(data)
+        face = face.array() if isinstance(face, FacePart) else face
+        edge = edge.array() if isinstance(edge, EdgePart) else edge
+        return pattern.assemble(face, None if edge is None else (edge, self._edge_positions()))
 
     # -- stress and moment ---------------------------------------------------------------------------
     def membrane_stress(self, x: np.ndarray) -> np.ndarray:
@@ -410,7 +469,7 @@ class ShellEnergy:
 def _gauss_newton_pair(K: np.ndarray, Hm: np.ndarray, U: np.ndarray) -> tuple:
     """element_terms' Hessian pair for project="gauss-newton" from its parts: K (m, 6, 6) = ∇IIᵀ Q ∇II
     in the reduced coordinates U (m, 6, 21), Hm (m, 9, 9) the exact membrane Hessian."""
-    return reduced_hessian(U, K, project_psd(Hm)), None
+    return FacePart(U, K, project_psd(Hm)), None
 
 
 def reduced_hessian(U: np.ndarray, K: np.ndarray, base: np.ndarray) -> np.ndarray:

@@ -2,8 +2,8 @@
 edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over the edge stencils, the
 membrane's energy, gradient and Hessian per face, the altitudes with their gradients and their
 part of the bending Hessian, the second fundamental form's reduced coordinates, the face Hessian's
-product Uᵀ (K U), the scatter of element matrices into the Hessian's CSR data, and the membrane
-strains.
+product Uᵀ (K U), the scatter of element matrices into the Hessian's CSR data (or of the face
+Hessian as it is formed), and the membrane strains.
 
 Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
 stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
@@ -13,21 +13,22 @@ altitude part 30 → 4 ms, the scatter 32 → 15 ms; an evaluation with the exac
 (README "Performance"). Later, with the bits kept: the angles' Hessians summed over the Jacobian's
 nonzero rows alone, as vector updates, 27.2 → 14.4 ms; the altitudes with their gradients 4.0 →
 1.1 ms (1.5 → 0.2 ms without); the second fundamental form's reduced coordinates 3.7 → 1.3 ms; the
-face Hessian's Uᵀ (K U) 26.8 → 8.6 ms; the membrane strains (linearized) 7.5 → 0.3 ms.
+face Hessian's Uᵀ (K U) 26.8 → 8.6 ms; the membrane strains (linearized) 7.5 → 0.3 ms; the face and
+edge Hessians scattered as they are formed, the product included, 20.5 → 14.0 ms.
 
 The kernels compute the same formulas as the numpy code (`bending.signed_angle` composed with the
 face normals in `bending._composed_angle`, `bending._altitudes`' contraction, `membrane.
 membrane_terms`), term by term, but sum in other orders (a loop where numpy's matmul calls BLAS), so
 their numbers agree with numpy's to round-off, not bit for bit (the altitudes, the reduced
 coordinates and the strains excepted: they repeat numpy's operations in its order, and give its
-bits); the tests
-compare the two (tests/sim/shell/test_kernels.py), and the finite-difference checks run on both. The
-dihedral kernel's bits did not change when its sums came to skip the Jacobian's exact zeros (a sum
-from +0.0 is the same without them; checked on 600 random, flat and grid stencils, and the shipped
-shell scenes kept their bytes). The scatter sums each data entry's contributions in the order
-`np.bincount` does (element by element, face part then edge part added), so it gives numpy's bytes
-exactly; `reduced_hessian` sums as BLAS's dgemm kernel does, and gives numpy's bytes where that
-kernel accumulates by fused multiply-adds (probed by the tests).
+bits); the tests compare the two (tests/sim/shell/test_kernels.py), and the finite-difference checks
+run on both. The dihedral kernel's bits did not change when its sums came to skip the Jacobian's
+exact zeros (a sum from +0.0 is the same without them; checked on 600 random, flat and grid
+stencils, and the shipped shell scenes kept their bytes). The scatter sums each data entry's
+contributions in the order `np.bincount` does (element by element, face part then edge part added),
+so it gives numpy's bytes exactly; `reduced_hessian` sums as BLAS's dgemm kernel does, and gives
+numpy's bytes where that kernel accumulates by fused multiply-adds (probed by the tests), and so
+does `scatter_reduced`, which scatters its products as it forms them.
 
 Without numba (`AVAILABLE` False) the numpy code runs; the bytes of a simulation then differ at
 round-off from a run with it, as they do between CHOLMOD and SuperLU.
@@ -298,6 +299,26 @@ def dihedral_half_angles(x, rows, a_idx, b_idx, o0_idx, o1_idx, order, psi, grad
                 hess[e, i, j] = 0.5 * Hl[i, j]
 
 
+@_inline
+def _face_reduced(U, K, base, f, KU, out):
+    """Face f's Uᵀ (K U) + base into out (21, 21) (KU: (6, 21) scratch); see `reduced_hessian`."""
+    for r in range(6):
+        for j in range(21):
+            s = 0.0
+            for k in range(6):
+                s = _fma(K[f, r, k], U[f, k, j], s)
+            KU[r, j] = s
+    for a in range(21):
+        for b in range(21):
+            s = 0.0
+            for k in range(6):
+                s = _fma(U[f, k, a], KU[k, b], s)
+            out[a, b] = s
+    for a in range(9):
+        for b in range(9):
+            out[a, b] += base[f, a, b]
+
+
 @_njit
 def reduced_hessian(U, K, base, out):
     """out (m, 21, 21) = Uᵀ (K U) per face, plus base (m, 9, 9) on the corners' block: the face part
@@ -307,24 +328,9 @@ def reduced_hessian(U, K, base, out):
     sum each entry from +0.0 over k in order by fused multiply-adds; so does this loop, every zero
     of U included, and where the CPU has FMA (`FMA`) and BLAS uses it, its bytes are numpy's
     (tests/sim/shell/test_kernels.py)."""
-    m = U.shape[0]
     KU = np.empty((6, 21))
-    for f in range(m):
-        for r in range(6):
-            for j in range(21):
-                s = 0.0
-                for k in range(6):
-                    s = _fma(K[f, r, k], U[f, k, j], s)
-                KU[r, j] = s
-        for a in range(21):
-            for b in range(21):
-                s = 0.0
-                for k in range(6):
-                    s = _fma(U[f, k, a], KU[k, b], s)
-                out[f, a, b] = s
-        for a in range(9):
-            for b in range(9):
-                out[f, a, b] += base[f, a, b]
+    for f in range(U.shape[0]):
+        _face_reduced(U, K, base, f, KU, out[f])
 
 
 @_njit
@@ -342,6 +348,42 @@ def scatter(nnz, positions, values, extra_positions, extra_values, with_extra):
     if with_extra:
         extra = np.zeros(nnz)
         _scatter_into(extra, extra_positions, extra_values)
+        for i in range(nnz):
+            data[i] += extra[i]
+    return data
+
+
+@_njit
+def scatter_reduced(nnz, positions, U, K, base, edge_positions, weights, psi_hessian, ic_row, ic_hessian,
+                    with_edges):
+    """`scatter` of the face part formed face by face as `reduced_hessian` forms it (Uᵀ (K U) + base,
+    at `positions` (m, 21, 21)) and of the edge part weights[e] ∇²ψ_e (`psi_hessian` (e, 12, 12) at
+    `edge_positions` (e, 12, 12); where ic_row[e] ≥ 0, ic_hessian[ic_row[e]] instead: the clamped
+    interior edges'): the same products and the same sums in the same order, so the bytes of the
+    two kernels and numpy's product, without the (m, 21, 21) and (e, 12, 12) arrays between them
+    (at 10k triangles 20.5 → 14.0 ms, and 46 → 15 ms where those arrays' pages are fresh: a script
+    that does not keep freed blocks, README "Performance")."""
+    data = np.zeros(nnz)
+    KU = np.empty((6, 21))
+    H = np.empty((21, 21))
+    for f in range(U.shape[0]):
+        _face_reduced(U, K, base, f, KU, H)
+        for a in range(21):
+            for b in range(21):
+                data[positions[f, a, b]] += H[a, b]
+    if with_edges:
+        extra = np.zeros(nnz)
+        for e in range(psi_hessian.shape[0]):
+            r = ic_row[e]
+            if r >= 0:
+                for a in range(12):
+                    for b in range(12):
+                        extra[edge_positions[e, a, b]] += ic_hessian[r, a, b]
+            else:
+                c = weights[e]
+                for a in range(12):
+                    for b in range(12):
+                        extra[edge_positions[e, a, b]] += c * psi_hessian[e, a, b]
         for i in range(nnz):
             data[i] += extra[i]
     return data

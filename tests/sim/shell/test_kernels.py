@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.sim.fem import plane_stress_matrix
 from pipeline.sim.shell import bending, kernels
-from pipeline.sim.shell.energy import ShellEnergy, reduced_hessian
+from pipeline.sim.shell.energy import EdgePart, FacePart, ShellEnergy, reduced_hessian
 from pipeline.sim.shell.membrane import membrane_terms
 from tests.sim.shell.cases import E, NU, mesh_of
 from tests.sim.shell.test_derivatives import random_state, small_energy
@@ -111,15 +111,39 @@ def test_each_kernel_gives_the_numpy_numbers(monkeypatch):
     assert_close(got - base, want - base)
 
 
+def blas_sums_by_fma(monkeypatch) -> bool:
+    """Whether numpy's batched products give the compiled `reduced_hessian`'s bytes on random
+    matrices (this machine's BLAS sums by fused multiply-adds in order), which they match to
+    round-off in any case."""
+    rng = np.random.default_rng(15)
+    U, K, base = rng.normal(size=(50, 6, 21)), rng.normal(size=(50, 6, 6)), rng.normal(size=(50, 9, 9))
+    got, want = both(monkeypatch, lambda: reduced_hessian(U, K, base))
+    assert_close(got, want, rtol=1e-14)
+    return got.tobytes() == want.tobytes()
+
+
 def test_the_scatter_is_np_bincount_bit_for_bit(monkeypatch):
+    """kernels.scatter of formed element matrices gives np.bincount's bytes; kernels.scatter_reduced,
+    which forms the face and edge parts as it scatters them, gives the bytes of the parts formed by
+    numpy and scattered by np.bincount where BLAS sums by fused multiply-adds (as
+    `reduced_hessian` does), else theirs to round-off; with and without the edge part, on a box
+    clamp's sheet (its border's clamped interior edges take their own Hessians)."""
     energy = small_energy("box")
     q = random_state(energy, np.random.default_rng(6))
-    H = energy.element_terms(q, 2, project=False)[3]
-    assert H[1] is not None  # the edge part too
-    got, want = both(monkeypatch, lambda: energy._assemble(H))
+    face, edge = energy.element_terms(q, 2, project=False)[3]
+    assert isinstance(face, FacePart) and isinstance(edge, EdgePart) and len(edge.ic)
+    formed = face.array(), edge.array()
+    got, want = both(monkeypatch, lambda: energy.pattern().assemble(formed[0], (formed[1], energy._edge_positions())))
     assert got.data.tobytes() == want.data.tobytes()
-    got, want = both(monkeypatch, lambda: energy.pattern().assemble(H[0]))
+    got, want = both(monkeypatch, lambda: energy.pattern().assemble(formed[0]))
     assert got.data.tobytes() == want.data.tobytes()
+    exact = kernels.FMA and blas_sums_by_fma(monkeypatch)
+    for H in ((face, edge), (face, None)):
+        got, want = both(monkeypatch, lambda: energy._assemble(H))
+        assert np.array_equal(got.indices, want.indices) and np.array_equal(got.indptr, want.indptr)
+        assert_close(got.data, want.data, rtol=1e-14)
+        if exact:
+            assert got.data.tobytes() == want.data.tobytes()
 
 
 def test_the_altitudes_and_reduced_coordinates_are_numpy_s_bytes(monkeypatch):
@@ -203,11 +227,8 @@ def test_the_compiled_reduced_hessian_sums_as_blas_does(monkeypatch):
     start (+0.0) too."""
     if not kernels.FMA:
         pytest.skip("the CPU has no fused multiply-add: numpy's products run")
+    blas_fma = blas_sums_by_fma(monkeypatch)
     rng = np.random.default_rng(15)
-    U, K, base = rng.normal(size=(50, 6, 21)), rng.normal(size=(50, 6, 6)), rng.normal(size=(50, 9, 9))
-    got, want = both(monkeypatch, lambda: reduced_hessian(U, K, base))
-    assert_close(got, want, rtol=1e-14)
-    blas_fma = got.tobytes() == want.tobytes()
     for case in sorted(ENERGIES):
         energy = ENERGIES[case]()
         x, phi = energy.split(random_state(energy, np.random.default_rng(16), bend=5.0))
