@@ -24,6 +24,8 @@ from functools import wraps
 
 import numpy as np
 
+from pipeline.sim.shell import kernels
+
 CONTACT_STIFFNESS = 10.0
 STEP_FRACTION = 0.9  # a step moves a node at most this fraction of its distance towards the plane
 
@@ -177,6 +179,9 @@ class SheetContact:
     potential: object
     dhat: float
     radius: float  # m: EXCLUSION × the longest rest edge, the rest-space radius of excluded pairs
+    # for the compiled broad phase (`kernels.any_candidate`; None without numba): the mesh's edges
+    # (k, 2) and faces (m, 3), the rest positions (n, 2)
+    primitives: tuple | None = field(default=None, repr=False, compare=False)
     # (lo, hi, candidates) of the last `max_step`: the candidates of its swept boxes inflated by d̂/2,
     # which hold every pair closer than d̂ at any x between lo and hi (n, 3) (`_collisions`)
     swept: tuple | None = field(default=None, repr=False, compare=False)
@@ -208,8 +213,28 @@ class SheetContact:
         mesh.can_collide = ipctk.CollisionFilter(can_collide)
         g = max(float(np.linalg.norm(gravity)), 1.0)
         stiffness = CONTACT_STIFFNESS * float(np.mean(mass)) * g / _unit_pair_force(thickness)
+        primitives = None
+        if kernels.AVAILABLE:
+            primitives = (np.ascontiguousarray(E, np.int64), np.ascontiguousarray(F, np.int64),
+                          np.ascontiguousarray(rest))
         return cls(mesh=mesh, potential=ipctk.BarrierPotential(thickness, stiffness), dhat=float(thickness),
-                   radius=EXCLUSION * edge)
+                   radius=EXCLUSION * edge, primitives=primitives)
+
+    def _quiet(self, lo: np.ndarray, hi: np.ndarray, inflation: float) -> bool:
+        """True where no pair of primitives can be a broad-phase candidate of ipctk's for the vertex
+        boxes [lo, hi] (n, 3) inflated by `inflation` (m), so that ipctk's candidates are empty and
+        need not be built: the compiled broad phase (`kernels.any_candidate`; conservative, a pair it
+        cannot rule out means False, and False leaves the answer to ipctk). It asks ipctk's question
+        without a Python call of the filter per vertex pair: on `hand_tear`'s 10k-triangle sheet
+        8–10 against 23–33 ms for ipctk's with its filter (ipctk's C++ sparse filter measured as
+        slow, 23.5 ms, and without a filter 10 ms); the bytes are the same (tests/sim/shell/
+        test_contact.py)."""
+        if self.primitives is None:
+            return False
+        pad = inflation * (1.0 + 1e-6)  # margins over the rounding of ipctk's boxes and of the radius
+        edges, faces, rest = self.primitives
+        return not kernels.any_candidate(np.ascontiguousarray(lo - pad), np.ascontiguousarray(hi + pad), edges, faces,
+                                         rest, (self.radius * (1.0 - 1e-6)) ** 2)
 
     def _collisions(self, x: np.ndarray):
         import ipctk
@@ -221,6 +246,8 @@ class SheetContact:
             # x lies in the last line search's swept boxes: its candidates hold every active pair
             # (a fresh broad phase would find the same ones; ipctk's own build inflates by d̂/2 too)
             collisions.build(self.swept[2], self.mesh, X, self.dhat)
+        elif self._quiet(x, x, self.dhat):  # no candidate within d̂ (ipctk's build inflates by d̂/2)
+            collisions.build(ipctk.Candidates(), self.mesh, X, self.dhat)
         else:
             collisions.build(self.mesh, X, self.dhat)
         return collisions
@@ -254,7 +281,9 @@ class SheetContact:
         cap = min(1.0, MAX_SWEEP * self.radius / reach) if reach > 0.0 else 1.0
         end = x + cap * dx
         X0, X1 = np.asfortranarray(x), np.asfortranarray(end)
+        lo, hi = np.minimum(x, end), np.maximum(x, end)
         candidates = ipctk.Candidates()
-        candidates.build(self.mesh, X0, X1, 0.5 * self.dhat, ipctk.LBVH())
-        self.swept = (np.minimum(x, end), np.maximum(x, end), candidates)
+        if not self._quiet(lo, hi, 0.5 * self.dhat):
+            candidates.build(self.mesh, X0, X1, 0.5 * self.dhat, ipctk.LBVH())
+        self.swept = (lo, hi, candidates)
         return cap * float(candidates.compute_collision_free_stepsize(self.mesh, X0, X1, 0.0, ipctk.AdditiveCCD()))

@@ -3,7 +3,8 @@ edges' dihedral angles ψ_e = θ_e / 2 with their gradients and Hessians over th
 membrane's energy, gradient and Hessian per face, the altitudes with their gradients and their
 part of the bending Hessian, the second fundamental form's reduced coordinates, the face Hessian's
 product Uᵀ (K U), the scatter of element matrices into the Hessian's CSR data (or of the face
-Hessian as it is formed), and the membrane strains.
+Hessian as it is formed), and the membrane strains; and, for the sheet's contact, a broad phase that
+tells where ipctk's would find no candidate (`any_candidate`, contact.SheetContact._quiet).
 
 Why: the numpy formulation (pipeline.sim.shell.bending, .membrane) builds every derivative as a
 stack of (m, 9, 12), (m, 12, 12) temporaries and is bound by memory traffic; one loop per edge or
@@ -647,3 +648,147 @@ def altitude_hessian(x, tris, coef, base, out):
         for a in range(9):
             for b in range(9):
                 out[f, a, b] = base[f, a, b] + H[a, b]
+
+
+@_inline
+def _overlap(alo, ahi, i, blo, bhi, j):
+    for c in range(3):
+        if alo[i, c] > bhi[j, c] or blo[j, c] > ahi[i, c]:
+            return False
+    return True
+
+
+@_inline
+def _may_collide(rest, a, b, r2):
+    """Whether vertices a and b are not surely an excluded pair (their rest distance within the
+    exclusion radius, r2 its square with a margin below, so a pair at the radius counts as
+    colliding)."""
+    if a == b:
+        return False
+    dx, dy = rest[a, 0] - rest[b, 0], rest[a, 1] - rest[b, 1]
+    return dx * dx + dy * dy >= r2
+
+
+@_inline
+def _cells(blo, bhi, i, origin, size):
+    """The first and last grid cell, per axis, that box i meets."""
+    return (int((blo[i, 0] - origin[0]) / size), int((blo[i, 1] - origin[1]) / size),
+            int((blo[i, 2] - origin[2]) / size), int((bhi[i, 0] - origin[0]) / size),
+            int((bhi[i, 1] - origin[1]) / size), int((bhi[i, 2] - origin[2]) / size))
+
+
+@_inline
+def _cell(p, origin, size, span):
+    return ((int((p[0] - origin[0]) / size) * span[1] + int((p[1] - origin[1]) / size)) * span[2]
+            + int((p[2] - origin[2]) / size))
+
+
+@_njit
+def any_candidate(lo, hi, edges, faces, rest, r2):
+    """Whether some pair of the sheet's primitives could be one of ipctk's broad-phase candidates:
+    two edges without a shared vertex, or a face and a vertex not its own, whose boxes overlap and
+    of whose cross vertex pairs one may collide (`_may_collide`: not surely within the exclusion
+    radius in rest space, `rest` (n, 2), r2 the radius squared less a margin). lo, hi (n, 3): every
+    vertex's box (its swept positions, inflated); an edge's or a face's box is its vertices' union.
+    Conservative: where ipctk keeps a candidate, this finds one (boxes touching on their borders
+    count, and a pair is dropped only when every cross vertex pair is excluded, as ipctk's filter
+    does); it may find one where ipctk keeps none. A uniform grid of cells twice the median face
+    box across: a pair is tested in the one cell that holds the larger of its boxes' lower corners.
+    Where the grid or its entries would be too many (pieces far apart, long sweeps), True: the
+    answer is left to ipctk."""
+    ne, nf, nv = edges.shape[0], faces.shape[0], lo.shape[0]
+    blo, bhi = np.empty((ne + nf + nv, 3)), np.empty((ne + nf + nv, 3))
+    extent = np.empty(nf)
+    for e in range(ne):
+        for c in range(3):
+            blo[e, c] = min(lo[edges[e, 0], c], lo[edges[e, 1], c])
+            bhi[e, c] = max(hi[edges[e, 0], c], hi[edges[e, 1], c])
+    for f in range(nf):
+        extent[f] = 0.0
+        for c in range(3):
+            blo[ne + f, c] = min(lo[faces[f, 0], c], lo[faces[f, 1], c], lo[faces[f, 2], c])
+            bhi[ne + f, c] = max(hi[faces[f, 0], c], hi[faces[f, 1], c], hi[faces[f, 2], c])
+            extent[f] = max(extent[f], bhi[ne + f, c] - blo[ne + f, c])
+    size = 2.0 * np.median(extent)
+    for v in range(nv):
+        for c in range(3):
+            blo[ne + nf + v, c] = lo[v, c]
+            bhi[ne + nf + v, c] = hi[v, c]
+    origin = np.empty(3)
+    span = np.empty(3, dtype=np.int64)
+    for c in range(3):
+        origin[c] = blo[:, c].min()
+        span[c] = int((bhi[:, c].max() - origin[c]) / size) + 2
+    ncells = span[0] * span[1] * span[2]
+    if ncells > 64 * (ne + nf + nv):  # a sparse grid (pieces far apart)
+        return True
+    total = 0
+    for i in range(ne + nf + nv):
+        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
+        total += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
+    if total > 64 * (ne + nf + nv):  # long sweeps
+        return True
+    first = np.zeros(ncells + 1, dtype=np.int64)  # a stable counting sort of (cell, item) by cell
+    for i in range(ne + nf + nv):
+        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
+        for u in range(a0, b0 + 1):
+            for v in range(a1, b1 + 1):
+                for w in range(a2, b2 + 1):
+                    first[(u * span[1] + v) * span[2] + w + 1] += 1
+    for cell in range(ncells):
+        first[cell + 1] += first[cell]
+    items = np.empty(first[ncells], dtype=np.int64)
+    fill = first[:-1].copy()
+    for i in range(ne + nf + nv):  # edges, faces, vertices: each cell's items stay in this order
+        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
+        for u in range(a0, b0 + 1):
+            for v in range(a1, b1 + 1):
+                for w in range(a2, b2 + 1):
+                    cell = (u * span[1] + v) * span[2] + w
+                    items[fill[cell]] = i
+                    fill[cell] += 1
+    corner = np.empty(3)
+    for cell in range(ncells):
+        start, end = first[cell], first[cell + 1]
+        if end - start < 2:
+            continue
+        nf0 = start  # the cell's first face, then its first vertex
+        while nf0 < end and items[nf0] < ne:
+            nf0 += 1
+        nv0 = nf0
+        while nv0 < end and items[nv0] < ne + nf:
+            nv0 += 1
+        for p in range(start, nf0):
+            i = items[p]
+            for q in range(p + 1, nf0):
+                j = items[q]
+                if not _overlap(blo, bhi, i, blo, bhi, j):
+                    continue
+                for c in range(3):
+                    corner[c] = max(blo[i, c], blo[j, c])
+                if _cell(corner, origin, size, span) != cell:
+                    continue
+                a0, a1, b0, b1 = edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]
+                if a0 == b0 or a0 == b1 or a1 == b0 or a1 == b1:
+                    continue
+                if (_may_collide(rest, a0, b0, r2) or _may_collide(rest, a0, b1, r2)
+                        or _may_collide(rest, a1, b0, r2) or _may_collide(rest, a1, b1, r2)):
+                    return True
+        for p in range(nf0, nv0):
+            i = items[p]
+            f = i - ne
+            for q in range(nv0, end):
+                j = items[q]
+                if not _overlap(blo, bhi, i, blo, bhi, j):
+                    continue
+                for c in range(3):
+                    corner[c] = max(blo[i, c], blo[j, c])
+                if _cell(corner, origin, size, span) != cell:
+                    continue
+                v = j - ne - nf
+                f0, f1, f2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                if v == f0 or v == f1 or v == f2:
+                    continue
+                if _may_collide(rest, v, f0, r2) or _may_collide(rest, v, f1, r2) or _may_collide(rest, v, f2, r2):
+                    return True
+    return False

@@ -220,6 +220,64 @@ def test_barrier_terms_from_the_line_search_candidates_equal_a_fresh_broad_phase
     assert active >= 2  # the path does pass through the barrier's range
 
 
+def _folded(gap: float, cells: int = 12):
+    """A 6 × 2 cm grid sheet folded in half along x = 3 cm, its upper half `gap` above the lower
+    (n, 3), with its SheetContact."""
+    from pipeline.sim.shell.contact import SheetContact
+
+    u, v = np.meshgrid(np.linspace(0.0, 0.06, 3 * cells + 1), np.linspace(0.0, 0.02, cells + 1))
+    rest = np.column_stack([u.ravel(), v.ravel()])
+    k = 3 * cells + 1
+    quads = np.array([[j * k + i, j * k + i + 1, (j + 1) * k + i + 1, (j + 1) * k + i]
+                      for j in range(cells) for i in range(3 * cells)])
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    contact = SheetContact.build(rest, tris, T, np.full(len(rest), 1e-6), np.array([0.0, 0.0, -G]))
+    upper = rest[:, 0] > 0.03
+    x = np.column_stack([np.where(upper, 0.06 - rest[:, 0], rest[:, 0]), rest[:, 1], np.where(upper, gap, 0.0)])
+    return contact, x
+
+
+def test_the_compiled_broad_phase_never_misses_a_candidate_of_ipctk():
+    """`SheetContact._quiet` (kernels.any_candidate) answers for ipctk's broad phase only where it
+    finds no candidate pair at all: on a folded sheet whose halves lie from a tenth to 30 × d̂ apart
+    and on the sheet unfolded and bent, perturbed and swept along random steps, wherever ipctk's
+    broad phase (with its filter) keeps a candidate the compiled one says so; both answers occur
+    (the unfolded sheet's quiet); and a contact with the compiled broad
+    phase gives the same collision-free steps and barrier terms, to the bit, as one without."""
+    from pipeline.sim.shell.contact import SheetContact
+
+    rng = np.random.default_rng(21)
+    answers, found = set(), 0
+    for gap in (0.1, 0.5, 0.9, 1.0, 1.1, 1.5, 2.0, 3.0, 10.0, 30.0, None):
+        contact, x = _folded(T if gap is None else gap * T)
+        if gap is None:  # unfolded, bent: no pair near another
+            x = np.column_stack([contact.primitives[2], 2.0 * contact.primitives[2][:, 0] ** 2])
+        plain = SheetContact(mesh=contact.mesh, potential=contact.potential, dhat=contact.dhat, radius=contact.radius)
+        for trial in range(4):
+            y = x + rng.normal(size=x.shape) * 0.2 * T * trial
+            dx = rng.normal(size=x.shape) * T * trial
+            cand = ipctk.Candidates()
+            cand.build(contact.mesh, np.asfortranarray(y), T)
+            quiet = contact._quiet(y, y, T)
+            assert not (len(cand) and quiet), (gap, trial)
+            answers.add(quiet)
+            found += len(cand) > 0
+            lo, hi = np.minimum(y, y + dx), np.maximum(y, y + dx)
+            cand = ipctk.Candidates()
+            cand.build(contact.mesh, np.asfortranarray(y), np.asfortranarray(y + dx), 0.5 * T, ipctk.LBVH())
+            quiet = contact._quiet(lo, hi, 0.5 * T)
+            assert not (len(cand) and quiet), (gap, trial)
+            answers.add(quiet)
+            assert contact.max_step(y, dx) == plain.max_step(y, dx)
+            for z in (y, y + 0.5 * dx, y + 2.0 * dx):  # inside and outside the swept boxes
+                v0, g0, h0 = contact.terms(z, 2)
+                v1, g1, h1 = plain.terms(z, 2)
+                assert v0 == v1 or (np.isinf(v0) and np.isinf(v1))
+                if np.isfinite(v0):
+                    assert np.array_equal(g0, g1) and (h0 - h1).count_nonzero() == 0
+    assert answers == {True, False} and found > 10
+
+
 def test_a_cut_sheet_at_rest_has_no_contact_between_its_coincident_copies():
     from pipeline.sim.shell.mechanics import initial_state
 
