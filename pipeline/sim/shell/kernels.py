@@ -445,6 +445,15 @@ def membrane(x, tris, grad, area, thickness, D, order, stress, has_stress, energ
                     H[f, 3 * i + c, 3 * j + c] += geo
 
 
+@_inline
+def _column_dot(A, a, B, b):
+    """Σ_c A[c, a] B[c, b] over the 3 rows, from +0.0 (einsum's sum)."""
+    s = 0.0
+    for c in range(3):
+        s += A[c, a] * B[c, b]
+    return s
+
+
 @_njit
 def green_strains(x, dx, tris, grad, linearized, out):
     """`membrane.green_strain(membrane.deformation_gradient(x))` into out (m, 3), or with
@@ -464,29 +473,13 @@ def green_strains(x, dx, tris, grad, linearized, out):
                         t += dx[tris[f, i], c] * grad[f, i, a]
                 F[c, a] = s
                 dF[c, a] = t
-        c00 = 0.0
-        c11 = 0.0
-        c01 = 0.0
-        for c in range(3):
-            c00 += F[c, 0] * F[c, 0]
-            c11 += F[c, 1] * F[c, 1]
-            c01 += F[c, 0] * F[c, 1]
-        out[f, 0] = 0.5 * (c00 - 1.0)
-        out[f, 1] = 0.5 * (c11 - 1.0)
-        out[f, 2] = c01
+        out[f, 0] = 0.5 * (_column_dot(F, 0, F, 0) - 1.0)
+        out[f, 1] = 0.5 * (_column_dot(F, 1, F, 1) - 1.0)
+        out[f, 2] = _column_dot(F, 0, F, 1)
         if linearized:
-            d00 = 0.0
-            d11 = 0.0
-            d01 = 0.0
-            d10 = 0.0
-            for c in range(3):
-                d00 += F[c, 0] * dF[c, 0]
-                d11 += F[c, 1] * dF[c, 1]
-                d01 += F[c, 0] * dF[c, 1]
-                d10 += F[c, 1] * dF[c, 0]
-            out[f, 0] += d00
-            out[f, 1] += d11
-            out[f, 2] += d01 + d10
+            out[f, 0] += _column_dot(F, 0, dF, 0)
+            out[f, 1] += _column_dot(F, 1, dF, 1)
+            out[f, 2] += _column_dot(F, 0, dF, 1) + _column_dot(F, 1, dF, 0)
 
 
 @_inline
@@ -651,14 +644,6 @@ def altitude_hessian(x, tris, coef, base, out):
 
 
 @_inline
-def _overlap(alo, ahi, i, blo, bhi, j):
-    for c in range(3):
-        if alo[i, c] > bhi[j, c] or blo[j, c] > ahi[i, c]:
-            return False
-    return True
-
-
-@_inline
 def _may_collide(rest, a, b, r2):
     """Whether vertices a and b are not surely an excluded pair (their rest distance within the
     exclusion radius, r2 its square with a margin below, so a pair at the radius counts as
@@ -678,9 +663,15 @@ def _cells(blo, bhi, i, origin, size):
 
 
 @_inline
-def _cell(p, origin, size, span):
-    return ((int((p[0] - origin[0]) / size) * span[1] + int((p[1] - origin[1]) / size)) * span[2]
-            + int((p[2] - origin[2]) / size))
+def _meets_in(blo, bhi, i, j, cell, origin, size, span):
+    """Whether boxes i and j overlap (touching counts) and `cell` is the grid cell of the larger of
+    their lower corners (the one cell in which the pair is tested)."""
+    key = 0
+    for c in range(3):
+        if blo[i, c] > bhi[j, c] or blo[j, c] > bhi[i, c]:
+            return False
+        key = key * span[c] + int((max(blo[i, c], blo[j, c]) - origin[c]) / size)
+    return key == cell
 
 
 @_njit
@@ -747,7 +738,6 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
                     cell = (u * span[1] + v) * span[2] + w
                     items[fill[cell]] = i
                     fill[cell] += 1
-    corner = np.empty(3)
     for cell in range(ncells):
         start, end = first[cell], first[cell + 1]
         if end - start < 2:
@@ -762,11 +752,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             i = items[p]
             for q in range(p + 1, nf0):
                 j = items[q]
-                if not _overlap(blo, bhi, i, blo, bhi, j):
-                    continue
-                for c in range(3):
-                    corner[c] = max(blo[i, c], blo[j, c])
-                if _cell(corner, origin, size, span) != cell:
+                if not _meets_in(blo, bhi, i, j, cell, origin, size, span):
                     continue
                 a0, a1, b0, b1 = edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]
                 if a0 == b0 or a0 == b1 or a1 == b0 or a1 == b1:
@@ -779,11 +765,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             f = i - ne
             for q in range(nv0, end):
                 j = items[q]
-                if not _overlap(blo, bhi, i, blo, bhi, j):
-                    continue
-                for c in range(3):
-                    corner[c] = max(blo[i, c], blo[j, c])
-                if _cell(corner, origin, size, span) != cell:
+                if not _meets_in(blo, bhi, i, j, cell, origin, size, span):
                     continue
                 v = j - ne - nf
                 f0, f1, f2 = faces[f, 0], faces[f, 1], faces[f, 2]
