@@ -10,8 +10,9 @@ with the clamped vertices (`ShellEnergy.clamped_edge_dofs`).
 Element. Every face owns one 21-dof element (its corners, the vertices across its edges, its three
 edge dofs; `bending.local_dofs`): the membrane (`membrane.membrane_terms`, on the corners) plus the
 bending (A ½ κᵀ D_b κ, D_b = t³/12 · D). The Hessian is the sum of the element Hessians, scattered
-into CSR by a pattern computed once per topology (`ScatterPattern`): each call then costs one
-`np.bincount` in a fixed order, so the same q gives the same bytes.
+into CSR by a pattern computed once per topology (`ScatterPattern`): each call then sums in one
+fixed order (`np.bincount`'s, which the compiled scatters repeat, the face and edge parts formed as
+they are added: `kernels.scatter_reduced`), so the same q gives the same bytes.
 
 PSD projection (project=True, for Newton): Gauss–Newton for the bending term, ∇IIᵀ Q ∇II (PSD by
 construction: Q = A Mᵀ D_b M is PSD), plus the membrane's 9 × 9 element Hessian with its negative
