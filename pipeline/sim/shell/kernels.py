@@ -655,22 +655,15 @@ def _may_collide(rest, a, b, r2):
 
 
 @_inline
-def _cells(blo, bhi, i, origin, size):
-    """The first and last grid cell, per axis, that box i meets."""
-    return (int((blo[i, 0] - origin[0]) / size), int((blo[i, 1] - origin[1]) / size),
-            int((blo[i, 2] - origin[2]) / size), int((bhi[i, 0] - origin[0]) / size),
-            int((bhi[i, 1] - origin[1]) / size), int((bhi[i, 2] - origin[2]) / size))
-
-
-@_inline
-def _meets_in(blo, bhi, i, j, cell, origin, size, span):
+def _meets_in(blo, bhi, ca, i, j, cell, span):
     """Whether boxes i and j overlap (touching counts) and `cell` is the grid cell of the larger of
-    their lower corners (the one cell in which the pair is tested)."""
+    their lower corners (ca: each box's lowest cell per axis), the one cell in which the pair is
+    tested."""
     key = 0
     for c in range(3):
         if blo[i, c] > bhi[j, c] or blo[j, c] > bhi[i, c]:
             return False
-        key = key * span[c] + int((max(blo[i, c], blo[j, c]) - origin[c]) / size)
+        key = key * span[c] + max(ca[i, c], ca[j, c])
     return key == cell
 
 
@@ -713,28 +706,33 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
     ncells = span[0] * span[1] * span[2]
     if ncells > 64 * (ne + nf + nv):  # a sparse grid (pieces far apart)
         return True
+    n_items = ne + nf + nv
+    ca = np.empty((n_items, 3), dtype=np.int64)  # the first and last cell of every box, per axis
+    cb = np.empty((n_items, 3), dtype=np.int64)
     total = 0
-    for i in range(ne + nf + nv):
-        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
-        total += (b0 - a0 + 1) * (b1 - a1 + 1) * (b2 - a2 + 1)
-    if total > 64 * (ne + nf + nv):  # long sweeps
+    for i in range(n_items):
+        k = 1
+        for c in range(3):
+            ca[i, c] = int((blo[i, c] - origin[c]) / size)
+            cb[i, c] = int((bhi[i, c] - origin[c]) / size)
+            k *= cb[i, c] - ca[i, c] + 1
+        total += k
+    if total > 64 * n_items:  # long sweeps
         return True
     first = np.zeros(ncells + 1, dtype=np.int64)  # a stable counting sort of (cell, item) by cell
-    for i in range(ne + nf + nv):
-        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
-        for u in range(a0, b0 + 1):
-            for v in range(a1, b1 + 1):
-                for w in range(a2, b2 + 1):
+    for i in range(n_items):
+        for u in range(ca[i, 0], cb[i, 0] + 1):
+            for v in range(ca[i, 1], cb[i, 1] + 1):
+                for w in range(ca[i, 2], cb[i, 2] + 1):
                     first[(u * span[1] + v) * span[2] + w + 1] += 1
     for cell in range(ncells):
         first[cell + 1] += first[cell]
     items = np.empty(first[ncells], dtype=np.int64)
     fill = first[:-1].copy()
-    for i in range(ne + nf + nv):  # edges, faces, vertices: each cell's items stay in this order
-        a0, a1, a2, b0, b1, b2 = _cells(blo, bhi, i, origin, size)
-        for u in range(a0, b0 + 1):
-            for v in range(a1, b1 + 1):
-                for w in range(a2, b2 + 1):
+    for i in range(n_items):  # edges, faces, vertices: each cell's items stay in this order
+        for u in range(ca[i, 0], cb[i, 0] + 1):
+            for v in range(ca[i, 1], cb[i, 1] + 1):
+                for w in range(ca[i, 2], cb[i, 2] + 1):
                     cell = (u * span[1] + v) * span[2] + w
                     items[fill[cell]] = i
                     fill[cell] += 1
@@ -752,7 +750,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             i = items[p]
             for q in range(p + 1, nf0):
                 j = items[q]
-                if not _meets_in(blo, bhi, i, j, cell, origin, size, span):
+                if not _meets_in(blo, bhi, ca, i, j, cell, span):
                     continue
                 a0, a1, b0, b1 = edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]
                 if a0 == b0 or a0 == b1 or a1 == b0 or a1 == b1:
@@ -765,7 +763,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             f = i - ne
             for q in range(nv0, end):
                 j = items[q]
-                if not _meets_in(blo, bhi, i, j, cell, origin, size, span):
+                if not _meets_in(blo, bhi, ca, i, j, cell, span):
                     continue
                 v = j - ne - nf
                 f0, f1, f2 = faces[f, 0], faces[f, 1], faces[f, 2]
