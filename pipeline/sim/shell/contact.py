@@ -226,7 +226,7 @@ class SheetContact:
         need not be built: the compiled broad phase (`kernels.any_candidate`; conservative, a pair it
         cannot rule out means False, and False leaves the answer to ipctk). It asks ipctk's question
         without a Python call of the filter per vertex pair: on `hand_tear`'s 10k-triangle sheet
-        8–10 against 23–33 ms for ipctk's with its filter (ipctk's C++ sparse filter measured as
+        7.4–10 against 23–33 ms for ipctk's with its filter (ipctk's C++ sparse filter measured as
         slow, 23.5 ms, and without a filter 10 ms); the bytes are the same (tests/sim/shell/
         test_contact.py)."""
         if self.primitives is None:
