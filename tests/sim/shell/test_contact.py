@@ -242,8 +242,8 @@ def test_the_compiled_broad_phase_never_misses_a_candidate_of_ipctk():
     finds no candidate pair at all: on a folded sheet whose halves lie from a tenth to 30 × d̂ apart
     and on the sheet unfolded and bent, perturbed and swept along random steps, wherever ipctk's
     broad phase (with its filter) keeps a candidate the compiled one says so; both answers occur
-    (the unfolded sheet's quiet); and a contact with the compiled broad
-    phase gives the same collision-free steps and barrier terms, to the bit, as one without."""
+    (the unfolded sheet's quiet); and a contact with the compiled broad phase gives the same
+    collision-free steps and barrier terms, to the bit, as one without."""
     from pipeline.sim.shell.contact import SheetContact
 
     rng = np.random.default_rng(21)
