@@ -143,6 +143,24 @@ def _unit_pair_force(dhat: float) -> float:
     return float(abs(g[11]))
 
 
+def _python_filter(near: np.ndarray, n: int):
+    """ipctk's collision filter over n vertices as a Python function: False for the excluded pairs
+    `near` (k, 2) and for a vertex with itself. ipctk calls it for every vertex pair of every pair
+    of boxes it meets, so it is one set lookup of both orders of every pair, and the set is made at
+    its first call (100 ms at 10k triangles): this class's own broad phases use the sparse filter
+    (`SheetContact._broad_phase_mesh`), so only ipctk queries from outside call this one."""
+    excluded = None
+
+    def can_collide(i: int, j: int) -> bool:
+        nonlocal excluded
+        if excluded is None:
+            excluded = set((near[:, 0] * n + near[:, 1]).tolist()) | set((near[:, 1] * n + near[:, 0]).tolist())
+            excluded.update(range(0, n * n, n + 1))
+        return i * n + j not in excluded
+
+    return can_collide
+
+
 class Stopwatch:
     """Seconds this process has spent in the sheet's contact (ipctk: building the contact mesh and
     its filter, barrier terms, continuous collision detection), for the step timings and `make
@@ -185,6 +203,8 @@ class SheetContact:
     # (lo, hi, candidates) of the last `max_step`: the candidates of its swept boxes inflated by d̂/2,
     # which hold every pair closer than d̂ at any x between lo and hi (n, 3) (`_collisions`)
     swept: tuple | None = field(default=None, repr=False, compare=False)
+    # (k, 2) the excluded vertex pairs (i < j) until `_broad_phase_mesh` installs their sparse filter
+    excluded: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     @CONTACT_TIME.timed
@@ -200,17 +220,8 @@ class SheetContact:
         E = ipctk.edges(F)
         mesh = ipctk.CollisionMesh(V0, E, F)
         edge = float(np.linalg.norm(rest[E[:, 1]] - rest[E[:, 0]], axis=1).max())
-        near = cKDTree(rest).query_pairs(EXCLUSION * edge, output_type="ndarray")
-        n = len(rest)
-        # both orders of every pair, so the filter (called by ipctk for every candidate pair: 2.8M
-        # calls in 4 frames of hand_tear at 5k triangles) is one set lookup
-        excluded = set((near[:, 0] * n + near[:, 1]).tolist()) | set((near[:, 1] * n + near[:, 0]).tolist())
-        excluded.update(range(0, n * n, n + 1))  # a vertex with itself
-
-        def can_collide(i: int, j: int) -> bool:
-            return i * n + j not in excluded
-
-        mesh.can_collide = ipctk.CollisionFilter(can_collide)
+        near = cKDTree(rest).query_pairs(EXCLUSION * edge, output_type="ndarray")  # (k, 2), i < j
+        mesh.can_collide = ipctk.CollisionFilter(_python_filter(near, len(rest)))
         g = max(float(np.linalg.norm(gravity)), 1.0)
         stiffness = CONTACT_STIFFNESS * float(np.mean(mass)) * g / _unit_pair_force(thickness)
         primitives = None
@@ -218,7 +229,24 @@ class SheetContact:
             primitives = (np.ascontiguousarray(E, np.int64), np.ascontiguousarray(F, np.int64),
                           np.ascontiguousarray(rest))
         return cls(mesh=mesh, potential=ipctk.BarrierPotential(thickness, stiffness), dhat=float(thickness),
-                   radius=EXCLUSION * edge, primitives=primitives)
+                   radius=EXCLUSION * edge, primitives=primitives, excluded=near)
+
+    def _broad_phase_mesh(self):
+        """`mesh`, its filter ipctk's C++ sparse one (`make_sparse_filter` over the excluded pairs,
+        installed at the first call), for ipctk's own broad phase. It answers as the Python filter
+        `build` installs, without a call into Python per vertex pair: where the compiled broad phase
+        finds a candidate (`_quiet`), a line search's broad phase on `hand_tear`'s 10k sheet asked
+        the filter 1.6M times, 0.55–0.86 s with the Python filter against 0.09–0.11 s with the sparse
+        one; building its map takes 0.1–0.2 s, so it is built only for a mesh that needs it."""
+        if self.excluded is not None:
+            import ipctk
+
+            near, self.excluded = self.excluded, None
+            n = self.mesh.num_vertices
+            pairs = dict.fromkeys(zip(near[:, 0].tolist(), near[:, 1].tolist()), False)
+            pairs.update(dict.fromkeys(zip(range(n), range(n)), False))  # a vertex with itself
+            self.mesh.can_collide = ipctk.make_sparse_filter(pairs, True)
+        return self.mesh
 
     def _quiet(self, lo: np.ndarray, hi: np.ndarray, inflation: float) -> bool:
         """True where no pair of primitives can be a broad-phase candidate of ipctk's for the vertex
@@ -249,7 +277,7 @@ class SheetContact:
         elif self._quiet(x, x, self.dhat):  # no candidate within d̂ (ipctk's build inflates by d̂/2)
             collisions.build(ipctk.Candidates(), self.mesh, X, self.dhat)
         else:
-            collisions.build(self.mesh, X, self.dhat)
+            collisions.build(self._broad_phase_mesh(), X, self.dhat)
         return collisions
 
     @CONTACT_TIME.timed
@@ -284,6 +312,6 @@ class SheetContact:
         lo, hi = np.minimum(x, end), np.maximum(x, end)
         candidates = ipctk.Candidates()
         if not self._quiet(lo, hi, 0.5 * self.dhat):
-            candidates.build(self.mesh, X0, X1, 0.5 * self.dhat, ipctk.LBVH())
+            candidates.build(self._broad_phase_mesh(), X0, X1, 0.5 * self.dhat, ipctk.LBVH())
         self.swept = (lo, hi, candidates)
         return cap * float(candidates.compute_collision_free_stepsize(self.mesh, X0, X1, 0.0, ipctk.AdditiveCCD()))

@@ -278,6 +278,38 @@ def test_the_compiled_broad_phase_never_misses_a_candidate_of_ipctk():
     assert answers == {True, False} and found > 10
 
 
+def test_the_sparse_filter_answers_as_the_python_one():
+    """ipctk's own broad phase runs with the C++ sparse filter (`SheetContact._broad_phase_mesh`),
+    installed on a contact mesh the first time the compiled broad phase cannot answer: it gives the
+    Python filter's answer for every excluded pair, both orders, a vertex with itself and random
+    pairs, and ipctk keeps the same candidates in the same order with either (a folded sheet's
+    static and swept broad phases)."""
+    from pipeline.sim.shell.contact import SheetContact
+
+    contact, x = _folded(0.5 * T)
+    n = len(x)
+    python = contact.mesh.can_collide
+    near = contact.excluded.copy()
+    rng = np.random.default_rng(5)
+    pairs = np.concatenate([near, near[:, ::-1], np.repeat(np.arange(n)[:, None], 2, axis=1),
+                            rng.integers(0, n, size=(4000, 2))])
+    before = [python(int(i), int(j)) for i, j in pairs]
+    y, dx = x + rng.normal(size=x.shape) * 0.1 * T, rng.normal(size=x.shape) * T
+    builds = []
+    for mesh in (contact.mesh, None):
+        mesh = mesh or contact._broad_phase_mesh()
+        static, swept = ipctk.Candidates(), ipctk.Candidates()
+        static.build(mesh, np.asfortranarray(y), T)
+        swept.build(mesh, np.asfortranarray(y), np.asfortranarray(y + dx), 0.5 * T, ipctk.LBVH())
+        builds.append([[c.vertex_ids(mesh.edges, mesh.faces) for c in kind]
+                       for cand in (static, swept) for kind in (cand.ee_candidates, cand.fv_candidates)])
+    sparse = contact.mesh.can_collide
+    assert contact.excluded is None and sparse is not python
+    assert [sparse(int(i), int(j)) for i, j in pairs] == before
+    assert not any(before[:2 * len(near) + n]) and any(before)
+    assert builds[0] == builds[1] and all(len(b) for b in builds[0])
+
+
 def test_a_cut_sheet_at_rest_has_no_contact_between_its_coincident_copies():
     from pipeline.sim.shell.mechanics import initial_state
 
