@@ -655,6 +655,24 @@ def _may_collide(rest, a, b, r2):
 
 
 @_inline
+def _rest_distance(rest, centre, i, a, b):
+    """The larger rest distance of vertices a and b from item i's centre."""
+    da = np.sqrt((rest[a, 0] - centre[i, 0]) ** 2 + (rest[a, 1] - centre[i, 1]) ** 2)
+    db = np.sqrt((rest[b, 0] - centre[i, 0]) ** 2 + (rest[b, 1] - centre[i, 1]) ** 2)
+    return max(da, db)
+
+
+@_inline
+def _surely_excluded(centre, reach, i, j, near):
+    """Whether every vertex pair of items i and j lies within the exclusion radius in rest space:
+    their centres closer than `near` (the radius with a margin below `_may_collide`'s) less both
+    items' reaches, so `_may_collide` would answer False for each pair (one distance instead of up
+    to four)."""
+    dx, dy = centre[i, 0] - centre[j, 0], centre[i, 1] - centre[j, 1]
+    return np.sqrt(dx * dx + dy * dy) + reach[i] + reach[j] < near
+
+
+@_inline
 def _meets_in(blo, bhi, ca, i, j, cell, span):
     """Whether boxes i and j overlap (touching counts) and `cell` is the grid cell of the larger of
     their lower corners (ca: each box's lowest cell per axis), the one cell in which the pair is
@@ -677,7 +695,10 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
     Conservative: where ipctk keeps a candidate, this finds one (boxes touching on their borders
     count, and a pair is dropped only when every cross vertex pair is excluded, as ipctk's filter
     does); it may find one where ipctk keeps none. A uniform grid of cells twice the median face
-    box across: a pair is tested in the one cell that holds the larger of its boxes' lower corners.
+    box across: a pair is tested in the one cell that holds the larger of its boxes' lower corners,
+    unless it is surely excluded in rest space (`_surely_excluded`, asked first: most pairs in a cell
+    are rest neighbours; on `hand_tear`'s 10k sheet a static query 8.0 → 4.3 ms, a line search's
+    11.2 → 6.4 ms, a query that finds a pair 4.7 → 7.5 ms).
     Where the grid or its entries would be too many (pieces far apart, long sweeps), True: the
     answer is left to ipctk."""
     ne, nf, nv = edges.shape[0], faces.shape[0], lo.shape[0]
@@ -719,6 +740,23 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
         total += k
     if total > 64 * n_items:  # long sweeps
         return True
+    # every item's rest-space centre and the rest distance of its vertices from it at most: a pair
+    # whose centres lie closer than the radius less both reaches has every cross pair excluded
+    centre, reach = np.empty((ne + nf + nv, 2)), np.zeros(ne + nf + nv)
+    for e in range(ne):
+        a, b = edges[e, 0], edges[e, 1]
+        for c in range(2):
+            centre[e, c] = 0.5 * (rest[a, c] + rest[b, c])
+        reach[e] = _rest_distance(rest, centre, e, a, b)
+    for f in range(nf):
+        a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
+        for c in range(2):
+            centre[ne + f, c] = (rest[a, c] + rest[b, c] + rest[d, c]) / 3.0
+        reach[ne + f] = max(_rest_distance(rest, centre, ne + f, a, b), _rest_distance(rest, centre, ne + f, d, a))
+    for v in range(nv):
+        for c in range(2):
+            centre[ne + nf + v, c] = rest[v, c]
+    near = np.sqrt(r2) * (1.0 - 1e-9)
     first = np.zeros(ncells + 1, dtype=np.int64)  # a stable counting sort of (cell, item) by cell
     for i in range(n_items):
         for u in range(ca[i, 0], cb[i, 0] + 1):
@@ -750,7 +788,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             i = items[p]
             for q in range(p + 1, nf0):
                 j = items[q]
-                if not _meets_in(blo, bhi, ca, i, j, cell, span):
+                if _surely_excluded(centre, reach, i, j, near) or not _meets_in(blo, bhi, ca, i, j, cell, span):
                     continue
                 a0, a1, b0, b1 = edges[i, 0], edges[i, 1], edges[j, 0], edges[j, 1]
                 if a0 == b0 or a0 == b1 or a1 == b0 or a1 == b1:
@@ -763,7 +801,7 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
             f = i - ne
             for q in range(nv0, end):
                 j = items[q]
-                if not _meets_in(blo, bhi, ca, i, j, cell, span):
+                if _surely_excluded(centre, reach, i, j, near) or not _meets_in(blo, bhi, ca, i, j, cell, span):
                     continue
                 v = j - ne - nf
                 f0, f1, f2 = faces[f, 0], faces[f, 1], faces[f, 2]

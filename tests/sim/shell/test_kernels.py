@@ -241,3 +241,59 @@ def test_the_compiled_reduced_hessian_sums_as_blas_does(monkeypatch):
         assert_close(got, want, rtol=1e-14)
         if blas_fma:
             assert got.tobytes() == want.tobytes(), case
+
+
+def _every_pair_candidate(lo, hi, edges, faces, rest, r2) -> bool:
+    """`kernels.any_candidate`'s question asked of every pair of primitives at once (numpy)."""
+    d2 = np.sum((rest[:, None, :] - rest[None, :, :]) ** 2, axis=-1)
+    may = (d2 >= r2) & ~np.eye(len(rest), dtype=bool)
+
+    def meet(ids_a, ids_b):  # (p, k) and (q, l) vertex ids: whether the boxes of every pair overlap
+        alo, ahi = lo[ids_a].min(axis=1), hi[ids_a].max(axis=1)
+        blo, bhi = lo[ids_b].min(axis=1), hi[ids_b].max(axis=1)
+        return np.all((alo[:, None] <= bhi[None]) & (blo[None] <= ahi[:, None]), axis=-1)
+
+    def any_may(ids_a, ids_b):  # whether some cross vertex pair of every pair may collide
+        return np.any(may[ids_a[:, None, :, None], ids_b[None, :, None, :]], axis=(2, 3))
+
+    def disjoint(ids_a, ids_b):
+        return ~np.any(ids_a[:, None, :, None] == ids_b[None, :, None, :], axis=(2, 3))
+
+    ee = meet(edges, edges) & disjoint(edges, edges) & any_may(edges, edges)
+    verts = np.arange(len(rest))[:, None]
+    fv = meet(faces, verts) & disjoint(faces, verts) & any_may(faces, verts)
+    return bool(ee.any() or fv.any())
+
+
+def test_any_candidate_answers_as_every_pair_tested():
+    """The compiled broad phase (cells, counting sort, one test cell per pair, the rest-space
+    shortcut `_surely_excluded`) gives the answer of every pair tested on a small sheet folded, bent and
+    perturbed, with static and swept boxes and exclusion radii from half an edge to the whole
+    sheet, some of them exactly a vertex pair's rest distance (a pair at the radius may collide)."""
+    rng = np.random.default_rng(8)
+    k = 9
+    u, v = np.meshgrid(np.linspace(0.0, 0.04, k), np.linspace(0.0, 0.02, k // 2 + 1))
+    rest = np.column_stack([u.ravel(), v.ravel()]) + rng.uniform(-1e-4, 1e-4, (u.size, 2))
+    quads = [[j * k + i, j * k + i + 1, (j + 1) * k + i + 1, (j + 1) * k + i]
+             for j in range(k // 2) for i in range(k - 1)]
+    faces = np.array([[q[0], q[1], q[2]] for q in quads] + [[q[0], q[2], q[3]] for q in quads], np.int64)
+    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    edge = 0.005
+    answers = []
+    for trial in range(40):
+        fold = rng.uniform(0.0, 0.003) if trial % 2 else None
+        x = np.column_stack([rest, 0.5 * rest[:, 0] ** 2])
+        if fold is not None:  # the right half folded back over the left, `fold` above it
+            right = rest[:, 0] > 0.02
+            x[right] = np.column_stack([0.04 - rest[right, 0], rest[right, 1], np.full(right.sum(), fold)])
+        x += rng.normal(size=x.shape) * 2e-4 * (trial % 3)
+        dx = rng.normal(size=x.shape) * 1e-3 * (trial % 4)
+        pad = rng.uniform(0.0, 1e-3)
+        lo, hi = np.minimum(x, x + dx) - pad, np.maximum(x, x + dx) + pad
+        pair = rng.integers(0, len(rest), 2)
+        for r2 in ((0.5 * edge) ** 2, (2.5 * edge) ** 2, (6.0 * edge) ** 2, 0.01,
+                   float(np.sum((rest[pair[0]] - rest[pair[1]]) ** 2))):
+            got = kernels.any_candidate(np.ascontiguousarray(lo), np.ascontiguousarray(hi), edges, faces, rest, r2)
+            assert got == _every_pair_candidate(lo, hi, edges, faces, rest, r2), (trial, r2)
+            answers.append(got)
+    assert 20 < sum(answers) < len(answers) - 20
