@@ -41,6 +41,12 @@ SHELL_TEARING_BYTES_PER_NODE = 150_000
 # proportional set sizes summed), against 1.20 GB peak on one: 71 kB per node for the second worker,
 # which the figures above, with their margin (200–209 kB measured against 270), mostly cover.
 SHELL_WORKER_BYTES_PER_NODE = 40_000
+# The process that solves the next frame's substeps during the tear loop (pipeline.sim.shell.ahead,
+# with two or more workers) runs only where the estimate with it fits the budget (`solves_ahead`):
+# it is an optimization, so a sheet is not refused for it. hand_tear on two workers, proportional
+# set sizes summed (sampled every 0.1 s) without and with it: with contact at 5.2k nodes 1563 and
+# 1823 MB, 50 kB per node; without contact at 25k nodes 6435 and 7305 MB, 35 kB per node.
+SHELL_AHEAD_BYTES_PER_NODE = 50_000
 # Interpreter, numpy, scipy, CHOLMOD and shapely loaded: about 80 MiB (150 MiB with Mitsuba).
 STAGE_BASE_BYTES = 160 * MIB
 # ... plus, for the shell where numba is installed, numba, llvmlite and the compiled element pass
@@ -108,6 +114,13 @@ def simulation_estimate(scene: Any) -> Estimate:
         if workers > 1:
             what += f", {workers} trial workers (TEARSHEET_SIM_WORKERS)"
     return Estimate("simulate", base + per_node * nodes, keys, what)
+
+
+def solves_ahead(scene: Any, env: Mapping[str, str] | None = None) -> bool:
+    """Whether the next frame's substeps may be solved ahead (pipeline.sim.shell.ahead) within the
+    budget: the simulation's estimate plus SHELL_AHEAD_BYTES_PER_NODE a node fits it."""
+    extra = SHELL_AHEAD_BYTES_PER_NODE * sheet_nodes(scene.sheet)
+    return simulation_estimate(scene).bytes + extra <= budget_bytes(env)
 
 
 def crack_length_bound(sheet: Any) -> float:

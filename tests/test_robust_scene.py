@@ -88,6 +88,23 @@ def test_each_trial_worker_beyond_the_first_adds_to_a_tearing_sheets_estimate(mo
         hand.replace({"sheet": {"resolution": 240}}, name="big_tear")
 
 
+def test_the_next_frame_is_solved_ahead_only_where_the_budget_leaves_room_for_it(monkeypatch):
+    """The process that solves the next frame ahead (pipeline.sim.shell.ahead) runs where the
+    simulation's estimate plus SHELL_AHEAD_BYTES_PER_NODE a node fits the budget, and a sheet that fits
+    without it is not refused for it."""
+    from pipeline.scene import load_scene
+    from pipeline.cores import WORKERS_ENV_VAR
+
+    monkeypatch.setenv(WORKERS_ENV_VAR, "2")
+    hand = load_scene(ROOT / "scenes" / "hand_tear.toml")
+    need = budget.simulation_estimate(hand).bytes + budget.SHELL_AHEAD_BYTES_PER_NODE * budget.sheet_nodes(hand.sheet)
+    mib = -(-need // budget.MIB)  # the smallest budget in MiB that holds it
+    assert budget.solves_ahead(hand, {budget.BUDGET_ENV_VAR: str(mib)})
+    assert not budget.solves_ahead(hand, {budget.BUDGET_ENV_VAR: str(mib - 1)})
+    assert budget.over_budget(hand, {budget.BUDGET_ENV_VAR: str(mib - 1)}) is None  # not refused
+    assert budget.solves_ahead(hand, {})  # the shipped scene, on the default budget
+
+
 @pytest.mark.slow
 def test_a_shell_simulations_peak_memory_is_within_its_estimate(tmp_path, monkeypatch):
     """The peak RSS of `pipeline simulate` in a fresh process (hand_tear at resolution 30 with

@@ -33,11 +33,12 @@ from __future__ import annotations
 import importlib.util
 import time
 import weakref
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Callable
 
 import numpy as np
 
+from pipeline.budget import solves_ahead
 from pipeline.cores import worker_count
 from pipeline.scene import Scene
 from pipeline.sim import cracks as crk
@@ -49,12 +50,13 @@ from pipeline.sim.loads import curve_scales, grip_centre, grip_offsets, grip_rot
 from pipeline.sim.material import fibre_direction, orthotropic_law
 from pipeline.sim.mesh import Mesh, components, frozen
 from pipeline.sim.remesh import Breaking
+from pipeline.sim.shell.ahead import Ahead
 from pipeline.sim.shell.contact import CONTACT_TIME, SheetContact, ground_for
 from pipeline.sim.shell.energy import ShellEnergy
 from pipeline.sim.shell.newton import ArrayCache, Factorizer, Inertia, minimize, objective
 from pipeline.sim.shell.springs import GripSprings, clamping_grips, rigid_grips, spring_stiffness
 from pipeline.sim.shell.topology import shell_topology
-from pipeline.sim.shell.workers import forked_map
+from pipeline.sim.shell.workers import can_fork, forked_map
 from pipeline.sim.simulate import (StepReport, apply_breaks, fracture_candidates, initial_mesh, node_toughness,
                                    separation_fields)
 from pipeline.tolerances import TOL
@@ -131,6 +133,9 @@ class ShellState:
     # substep (BDF2's first is implicit Euler's) and for the other integrators
     x_prev: np.ndarray | None = None
     v_prev: np.ndarray | None = None
+    # the next frame's substeps solving ahead from this state (pipeline.sim.shell.ahead: the frame
+    # kept no break), taken by the next step where its state is still this one (`_taken_ahead`)
+    ahead: Ahead | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -442,10 +447,88 @@ def _carried_history(arrays: dict) -> dict:
     return {key: frozen(arrays[key]) for key in ("x_prev", "v_prev") if key in arrays}
 
 
-def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
-    """Shell step k ≥ 1 (pure: returns the new state and what happened). Raises StageError (without
-    the step number) when Newton meets a system it cannot solve."""
-    sim, mat = scene.simulation, scene.material
+@dataclass(frozen=True, eq=False)
+class FrameSolve:
+    """A frame's substeps solved (`_solve_frame`): the sheet at the frame's end (x, v (n, 3), phi,
+    whether the last substep converged, BDF2's history), the last substep's Inertia, and the step
+    record's parts they give (Newton per substep, its timings and factorizations, the loads'
+    reactions, the energies, the pieces held); seconds in the substeps, in the reactions after them,
+    and in contact."""
+
+    x: np.ndarray
+    v: np.ndarray
+    phi: np.ndarray
+    settled: bool
+    x_prev: np.ndarray | None
+    v_prev: np.ndarray | None
+    inertia: Inertia | None
+    newton: tuple
+    timing: dict
+    factorizations: int
+    loads: tuple
+    energies: dict
+    n_held: int
+    newton_seconds: float
+    reaction_seconds: float
+    contact_seconds: float
+
+
+def _published(state: ShellState) -> ShellState:
+    """The state as a step hands it on: its per-vertex arrays read-only."""
+    return replace(state, x=frozen(state.x), v=frozen(state.v), phi=frozen(state.phi),
+                   **_carried_history(_history(state)))
+
+
+def _same_state(a: ShellState, b: ShellState) -> bool:
+    """Whether the next step computes the same from a as from b: every field (but `ahead`) the same
+    object or, for arrays, equal."""
+    for f in fields(ShellState):  # a score of fields
+        u, w = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "ahead" or u is w:
+            continue
+        if isinstance(u, np.ndarray) and isinstance(w, np.ndarray):
+            if u.dtype != w.dtype or not np.array_equal(u, w):
+                return False
+        elif not (isinstance(u, (bool, int, float)) and isinstance(w, (bool, int, float)) and u == w):
+            return False
+    return True
+
+
+def _solve_ahead(state: ShellState, scene: Scene, k: int) -> Ahead | None:
+    """Frame k's substeps from `state` solving in a forked process (pipeline.sim.shell.ahead), or None
+    where the trial workers do not fork (one worker), the memory budget leaves no room for it
+    (pipeline.budget.solves_ahead) or k is past the scene's last step."""
+    if k > scene.simulation.steps or not can_fork(worker_count()) or not solves_ahead(scene):
+        return None
+    factorizer = state.factorizer
+    return Ahead((state, scene, k), lambda: factorizer.analyses.recording(
+        lambda: _solve_frame(state, scene, k, factorizer)))
+
+
+def _taken_ahead(state: ShellState, scene: Scene, k: int) -> FrameSolve | None:
+    """Frame k's substeps solved ahead from `state` (`_solve_ahead` in step k − 1), or None where
+    there are none or they were solved from another state (they are stopped); the CHOLMOD
+    permutations of the patterns they analysed are kept (`Analyses.learn`)."""
+    ahead = state.ahead
+    if ahead is None:
+        return None
+    assumed, assumed_scene, assumed_k = ahead.key
+    if assumed_scene is not scene or assumed_k != k or not _same_state(state, assumed):
+        ahead.cancel()
+        return None
+    out = ahead.take()
+    if out is None:
+        return None
+    solved, patterns = out
+    state.factorizer.analyses.learn(patterns)
+    return solved
+
+
+def _solve_frame(state: ShellState, scene: Scene, k: int, factorizer: Factorizer) -> FrameSolve:
+    """Frame k's substeps from `state` (Newton with `factorizer`), its reactions and energies: all of
+    step k before its breaks. Raises StageError (without the step number) when Newton meets a
+    system it cannot solve."""
+    sim = scene.simulation
     t0, contact0 = time.perf_counter(), CONTACT_TIME.seconds
     mesh, energy = state.mesh, state.energy
     n = mesh.n_nodes
@@ -455,7 +538,6 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
     before, after = _pose(scene, k - 1), _pose(scene, k)
     h = sim.time_step / sim.substeps
     element_size = float(np.sqrt(2.0 * energy.area.mean()))
-    factorizer = state.factorizer or Factorizer()
     x, v = np.array(state.x), np.array(state.v)
     q = np.concatenate([x.ravel(), state.phi])
     newton, timing = [], {"assembly": 0.0, "solve": 0.0, "line_search": 0.0}
@@ -520,9 +602,31 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
         loads = loads + ({"kind": "ground", "index": 0,
                           "reaction": [float(c) for c in ground.force(x).sum(axis=0)]},)
 
-    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, settled=settled,
-                          x_prev=x_prev, v_prev=v_prev)
-    t2 = time.perf_counter()
+    return FrameSolve(x=x, v=v, phi=np.array(phi), settled=settled, x_prev=x_prev, v_prev=v_prev, inertia=inertia,
+                      newton=tuple(newton), timing=timing, factorizations=factorizations, loads=loads,
+                      energies=energies, n_held=n_held, newton_seconds=t1 - t0,
+                      reaction_seconds=time.perf_counter() - t1, contact_seconds=CONTACT_TIME.seconds - contact0)
+
+
+def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepReport]:
+    """Shell step k ≥ 1 (pure: returns the new state and what happened; the state may carry the next
+    frame's substeps solving ahead, `ahead.py`). Raises StageError (without the step number) when
+    Newton meets a system it cannot solve."""
+    sim, mat = scene.simulation, scene.material
+    t0, contact0 = time.perf_counter(), CONTACT_TIME.seconds
+    mesh, energy = state.mesh, state.energy
+    factorizer = state.factorizer or Factorizer()
+    solved = _taken_ahead(state, scene, k)
+    waited = time.perf_counter() - t0  # taking (or stopping) the substeps solved ahead
+    ahead_contact = 0.0 if solved is None else solved.contact_seconds
+    if solved is None:
+        solved = _solve_frame(state, scene, k, factorizer)
+    x, v, phi, inertia = solved.x, solved.v, solved.phi, solved.inertia
+    q = np.concatenate([x.ravel(), phi])
+    after = _pose(scene, k)
+    frame_state = replace(state, x=x, v=v, phi=np.array(phi), factorizer=factorizer, settled=solved.settled,
+                          x_prev=solved.x_prev, v_prev=solved.v_prev, ahead=None)
+    t2 = t1 = time.perf_counter()
     tear = ()
     if mat.fracture_energy is None:
         # The paper's criterion: every candidate above τ is cut, the next frame relaxes the cuts.
@@ -546,19 +650,32 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
                             factorizer=factorizer, sheet_contact=sheet_contact, **_carried_history(arrays))
         zeta_max, sigma_max = arrays["zeta_max"], arrays["sigma_max"]
     else:
-        new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
-        new_state = replace(new_state, x=frozen(new_state.x), v=frozen(new_state.v), phi=frozen(new_state.phi),
-                            **_carried_history(_history(new_state)))
+        ahead = _solve_ahead(_published(frame_state), scene, k + 1)  # the next frame, if none breaks
+        try:
+            new_state, done, ids, tear, zeta_max, sigma_max = _tear_by_energy(scene, frame_state, k, inertia, after)
+        except BaseException:
+            if ahead is not None:
+                ahead.cancel()
+            raise
+        new_state = _published(new_state)
+        if ahead is not None:
+            if done or not _same_state(new_state, ahead.key[0]):
+                ahead.cancel()
+            else:
+                new_state = replace(new_state, ahead=ahead)
     if done:  # the cut sheet is not a converged solve: the next substep starts with plain Newton
         new_state = replace(new_state, settled=False)
     t3 = time.perf_counter()
-    seconds = {"newton": t1 - t0, **{f"newton_{key}": value for key, value in timing.items()},
-               "factorizations": float(factorizations), "tensor": t2 - t1, "remesh": t3 - t2,
-               "contact": CONTACT_TIME.seconds - contact0}
+    # "newton": the substeps' seconds, in the process that solved them; "ahead": the seconds this step
+    # waited for them where they were solved ahead during the step before (or stopped them)
+    seconds = {"newton": solved.newton_seconds, **{f"newton_{key}": value for key, value in solved.timing.items()},
+               "factorizations": float(solved.factorizations), "ahead": waited,
+               "tensor": solved.reaction_seconds + t2 - t1, "remesh": t3 - t2,
+               "contact": CONTACT_TIME.seconds - contact0 + ahead_contact}
     report = StepReport(step=k, zeta_max=zeta_max, sigma_max=sigma_max,
                         broken=done[0] if done else None, crack_id=ids[0] if ids else None, breaks=tuple(done),
-                        crack_ids=tuple(ids), held_pieces=n_held, seconds=seconds, loads=loads, energy=energies,
-                        newton=tuple(newton), tear=tuple(tear))
+                        crack_ids=tuple(ids), held_pieces=solved.n_held, seconds=seconds, loads=solved.loads,
+                        energy=solved.energies, newton=solved.newton, tear=tuple(tear))
     return new_state, report
 
 

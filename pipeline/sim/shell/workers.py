@@ -47,6 +47,12 @@ def _fork_safe() -> bool:
     return True
 
 
+def can_fork(workers: int) -> bool:
+    """Whether work goes to forked processes with `workers` workers: more than one, fork available
+    and the OpenMP runtimes fork-safe (`_fork_safe`)."""
+    return workers > 1 and "fork" in multiprocessing.get_all_start_methods() and _fork_safe()
+
+
 def _run(i: int):
     fn, items = _TASK
     return fn(items[i])
@@ -60,8 +66,7 @@ def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]
     from concurrent.futures.process import BrokenProcessPool
 
     global _TASK
-    if (workers <= 1 or len(items) <= 1 or "fork" not in multiprocessing.get_all_start_methods()
-            or not _fork_safe()):
+    if len(items) <= 1 or not can_fork(workers):
         return [fn(item) for item in items], False
     _TASK = (fn, items)
     try:

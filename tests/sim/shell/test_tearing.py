@@ -371,6 +371,50 @@ def test_the_trial_workers_change_no_byte(monkeypatch):
 
 
 @pytest.mark.slow
+def test_frames_solved_ahead_change_no_byte(monkeypatch):
+    """On two trial workers each frame's substeps are solved in a forked process while the frame
+    before runs its tear loop (pipeline.sim.shell.ahead), and taken where that frame kept no break.
+    The shrunk hand_tear with and without: the same tear records, positions, edge dofs and
+    triangles at every step, to the byte, and the same Newton records, reactions and energies; the
+    run ahead took some frames' substeps from the process, and stopped the process after a frame
+    that broke (and recomputed those substeps)."""
+    import multiprocessing
+
+    from pipeline.cores import WORKERS_ENV_VAR
+    from pipeline.sim.shell import mechanics as shell
+
+    monkeypatch.setenv(WORKERS_ENV_VAR, "2")
+    taken, cancelled = [], []
+    take, cancel = shell.Ahead.take, shell.Ahead.cancel
+
+    def took(self):
+        out = take(self)
+        taken.append(out is not None)
+        return out
+
+    def stopped(self):
+        cancelled.append(self.key[2])
+        cancel(self)
+
+    monkeypatch.setattr(shell.Ahead, "take", took)
+    monkeypatch.setattr(shell.Ahead, "cancel", stopped)
+    ahead = list(simulate(_small_hand_tear()))
+    monkeypatch.setattr(shell, "_solve_ahead", lambda state, scene, k: None)
+    serial = list(simulate(_small_hand_tear()))
+    assert sum(len(s.report.breaks) for s in serial) >= 2
+    _assert_same_steps(ahead, serial)
+    for a, b in zip(ahead[1:], serial[1:]):
+        assert a.report.newton == b.report.newton, a.index
+        assert a.report.loads == b.report.loads and a.report.energy == b.report.energy, a.index
+        assert a.state.v.tobytes() == b.state.v.tobytes(), a.index
+        assert a.report.seconds["factorizations"] == b.report.seconds["factorizations"], a.index
+    assert taken and all(taken)  # frames after a frame without a break, from the process
+    broke = {s.index + 1 for s in serial if s.report.breaks}
+    assert cancelled and set(cancelled) <= broke  # stopped only after a frame that broke
+    assert not multiprocessing.active_children()  # none left running
+
+
+@pytest.mark.slow
 def test_trials_cut_alike_are_relaxed_once_and_change_no_byte(monkeypatch):
     """Candidates that the remesher cuts alike are relaxed once (mechanics._relaxes_alike). The
     shrunk hand_tear with every trial relaxed on its own must give the same tear records (every
