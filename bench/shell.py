@@ -5,6 +5,7 @@ search. The first frame (the sheet leaving rest) is excluded; the figures are th
 from __future__ import annotations
 
 import statistics
+import time
 from pathlib import Path
 
 from pipeline.scene import load_scene
@@ -50,7 +51,9 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
     breaks, the trials' relaxation iterations and seconds (the whole `fracture_energy` loop:
     cutting, relaxing, the criterion), the seconds in contact (ipctk: the contact mesh, barriers and
     collision detection, inside Newton and the tear loop; the trial workers' seconds added up), the
-    frame's seconds; medians over the frames, the slowest frame's seconds (`slowest`: the median
+    frame's wall-clock seconds (from the step before's end to its own; a frame's substeps solved
+    ahead, pipeline.sim.shell.ahead, ran during the tear loop of the frame before, so the Newton
+    and tearing seconds may overlap); medians over the frames, the slowest frame's seconds (`slowest`: the median
     hides the loading frames whose finalists relax longest), and the total of breaks; `workers`: the trial workers
     (pipeline.sim.shell.workers; TEARSHEET_SIM_WORKERS or the cores)."""
     from pipeline.cores import worker_count
@@ -59,15 +62,18 @@ def bench_tear_frames(resolution: int, contact: bool, frames: int) -> dict:
         {"sheet": {"resolution": resolution}, "simulation": {"steps": frames, "contact": contact}},
         name=f"bench_tear_r{resolution}")
     rows, m = [], 0
+    t0 = time.perf_counter()
     for s in simulate(scene):
+        wall = time.perf_counter() - t0
         m = s.state.mesh.n_tris
-        if s.index < 2:
-            continue
-        sec, tear = s.seconds, s.report.tear
-        rows.append({"iterations": sum(x["iterations"] for x in s.report.newton), "trials": len(tear),
-                     "breaks": len(s.report.breaks), "relax_iterations": sum(t.get("iterations", 0) for t in tear),
-                     "tearing": sec["remesh"], "newton": sec["newton"], "contact_s": sec["contact"],
-                     "total": _frame_seconds(sec)})
+        if s.index >= 2:
+            sec, tear = s.seconds, s.report.tear
+            rows.append({"iterations": sum(x["iterations"] for x in s.report.newton), "trials": len(tear),
+                         "breaks": len(s.report.breaks),
+                         "relax_iterations": sum(t.get("iterations", 0) for t in tear),
+                         "tearing": sec["remesh"], "newton": sec["newton"], "contact_s": sec["contact"],
+                         "total": wall})
+        t0 = time.perf_counter()
     med = {k: statistics.median(r[k] for r in rows) for k in ("iterations", "trials", "relax_iterations",
                                                                 "tearing", "newton", "contact_s", "total")}
     return {"resolution": resolution, "triangles": m, "contact": contact,
