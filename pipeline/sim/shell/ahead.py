@@ -3,7 +3,7 @@
 
 A frame's tear loop relaxes its trial breaks on the trial workers (pipeline.sim.shell.workers),
 and most frames keep none: the sheet the next frame starts from is then the one the substeps
-left, known before the tear loop starts. So the stage forks one more process at the tear loop's
+left, known before the tear loop starts. So the step forks one more process at the tear loop's
 start that solves the next frame's substeps from that sheet (`mechanics._solve_frame`, the serial
 code on the same numbers) while the tear loop runs; the next step takes its result where the
 frame kept no break and its state is the one assumed (every field compared), and otherwise
@@ -51,9 +51,9 @@ def _stop(process, conn) -> None:
 
 
 class Ahead:
-    """fn() computing in a forked process (`start`), its result for `key` taken by `take`, or the
-    process stopped by `cancel` (or when the Ahead is dropped: a generator left unfinished leaves no
-    process behind)."""
+    """fn() computing in a process forked here (OSError where none can be had), its result for `key`
+    taken by `take`, or the process stopped by `cancel` (or when the Ahead is dropped: a generator
+    left unfinished leaves no process behind)."""
 
     def __init__(self, key: object, fn: Callable[[], object]):
         ctx = multiprocessing.get_context("fork")
@@ -68,7 +68,7 @@ class Ahead:
         """fn()'s result (waits for it), or None where fn raised or the process died."""
         try:
             result = self._conn.recv()
-        except (EOFError, OSError):
+        except Exception:  # noqa: BLE001 - died (EOF), or a result that does not load: solved again
             result = None
         self._stopper()
         return result

@@ -501,8 +501,11 @@ def _solve_ahead(state: ShellState, scene: Scene, k: int) -> Ahead | None:
     if k > scene.simulation.steps or not can_fork(worker_count()) or not solves_ahead(scene):
         return None
     factorizer = state.factorizer
-    return Ahead((state, scene, k), lambda: factorizer.analyses.recording(
-        lambda: _solve_frame(state, scene, k, factorizer)))
+    try:
+        return Ahead((state, scene, k), lambda: factorizer.analyses.recording(
+            lambda: _solve_frame(state, scene, k, factorizer)))
+    except OSError:  # no process to be had (fork refused for memory, say): the next step solves them
+        return None
 
 
 def _taken_ahead(state: ShellState, scene: Scene, k: int) -> FrameSolve | None:

@@ -377,7 +377,8 @@ def test_frames_solved_ahead_change_no_byte(monkeypatch):
     The shrunk hand_tear with and without: the same tear records, positions, edge dofs and
     triangles at every step, to the byte, and the same Newton records, reactions and energies; the
     run ahead took some frames' substeps from the process, and stopped the process after a frame
-    that broke (and recomputed those substeps)."""
+    that broke (and recomputed those substeps). Where no process can be started, or one dies, the
+    step solves its substeps itself: the same bytes again."""
     import multiprocessing
 
     from pipeline.cores import WORKERS_ENV_VAR
@@ -399,6 +400,7 @@ def test_frames_solved_ahead_change_no_byte(monkeypatch):
     monkeypatch.setattr(shell.Ahead, "take", took)
     monkeypatch.setattr(shell.Ahead, "cancel", stopped)
     ahead = list(simulate(_small_hand_tear()))
+    solve_ahead = shell._solve_ahead
     monkeypatch.setattr(shell, "_solve_ahead", lambda state, scene, k: None)
     serial = list(simulate(_small_hand_tear()))
     assert sum(len(s.report.breaks) for s in serial) >= 2
@@ -412,6 +414,22 @@ def test_frames_solved_ahead_change_no_byte(monkeypatch):
     broke = {s.index + 1 for s in serial if s.report.breaks}
     assert cancelled and set(cancelled) <= broke  # stopped only after a frame that broke
     assert not multiprocessing.active_children()  # none left running
+    # no process to be had (every other start), or one that died (its result lost): solved again
+    starts, init = [], shell.Ahead.__init__
+
+    def refused_or_lost(self, key, fn):
+        starts.append(key[2])
+        if len(starts) % 2:
+            raise OSError("no process")
+        init(self, key, fn)
+
+    monkeypatch.setattr(shell, "_solve_ahead", solve_ahead)
+    monkeypatch.setattr(shell.Ahead, "__init__", refused_or_lost)
+    monkeypatch.setattr(shell.Ahead, "take", lambda self: (take(self), None)[1])
+    monkeypatch.setattr(shell.Ahead, "cancel", cancel)
+    _assert_same_steps(list(simulate(_small_hand_tear())), serial)
+    assert len(starts) >= 2
+    assert not multiprocessing.active_children()
 
 
 @pytest.mark.slow
