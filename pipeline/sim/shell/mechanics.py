@@ -661,8 +661,8 @@ def step(state: ShellState, scene: Scene, k: int) -> tuple[ShellState, StepRepor
                 ahead.cancel()
             raise
         new_state = _published(new_state)
-        if ahead is not None:
-            if done or not _same_state(new_state, ahead.key[0]):
+        if ahead is not None:  # the next step takes it where its state is the one assumed (`_taken_ahead`)
+            if done:
                 ahead.cancel()
             else:
                 new_state = replace(new_state, ahead=ahead)
