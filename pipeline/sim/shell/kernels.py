@@ -655,11 +655,9 @@ def _may_collide(rest, a, b, r2):
 
 
 @_inline
-def _rest_distance(rest, centre, i, a, b):
-    """The larger rest distance of vertices a and b from item i's centre."""
-    da = np.sqrt((rest[a, 0] - centre[i, 0]) ** 2 + (rest[a, 1] - centre[i, 1]) ** 2)
-    db = np.sqrt((rest[b, 0] - centre[i, 0]) ** 2 + (rest[b, 1] - centre[i, 1]) ** 2)
-    return max(da, db)
+def _rest_distance(rest, centre, i, a):
+    """The rest distance of vertex a from item i's centre."""
+    return np.sqrt((rest[a, 0] - centre[i, 0]) ** 2 + (rest[a, 1] - centre[i, 1]) ** 2)
 
 
 @_inline
@@ -702,7 +700,8 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
     Where the grid or its entries would be too many (pieces far apart, long sweeps), True: the
     answer is left to ipctk."""
     ne, nf, nv = edges.shape[0], faces.shape[0], lo.shape[0]
-    blo, bhi = np.empty((ne + nf + nv, 3)), np.empty((ne + nf + nv, 3))
+    n_items = ne + nf + nv  # edges, then faces, then vertices
+    blo, bhi = np.empty((n_items, 3)), np.empty((n_items, 3))
     extent = np.empty(nf)
     for e in range(ne):
         for c in range(3):
@@ -725,9 +724,8 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
         origin[c] = blo[:, c].min()
         span[c] = int((bhi[:, c].max() - origin[c]) / size) + 2
     ncells = span[0] * span[1] * span[2]
-    if ncells > 64 * (ne + nf + nv):  # a sparse grid (pieces far apart)
+    if ncells > 64 * n_items:  # a sparse grid (pieces far apart)
         return True
-    n_items = ne + nf + nv
     ca = np.empty((n_items, 3), dtype=np.int64)  # the first and last cell of every box, per axis
     cb = np.empty((n_items, 3), dtype=np.int64)
     total = 0
@@ -742,17 +740,18 @@ def any_candidate(lo, hi, edges, faces, rest, r2):
         return True
     # every item's rest-space centre and the rest distance of its vertices from it at most: a pair
     # whose centres lie closer than the radius less both reaches has every cross pair excluded
-    centre, reach = np.empty((ne + nf + nv, 2)), np.zeros(ne + nf + nv)
+    centre, reach = np.empty((n_items, 2)), np.zeros(n_items)
     for e in range(ne):
         a, b = edges[e, 0], edges[e, 1]
         for c in range(2):
             centre[e, c] = 0.5 * (rest[a, c] + rest[b, c])
-        reach[e] = _rest_distance(rest, centre, e, a, b)
+        reach[e] = max(_rest_distance(rest, centre, e, a), _rest_distance(rest, centre, e, b))
     for f in range(nf):
         a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
         for c in range(2):
             centre[ne + f, c] = (rest[a, c] + rest[b, c] + rest[d, c]) / 3.0
-        reach[ne + f] = max(_rest_distance(rest, centre, ne + f, a, b), _rest_distance(rest, centre, ne + f, d, a))
+        reach[ne + f] = max(_rest_distance(rest, centre, ne + f, a), _rest_distance(rest, centre, ne + f, b),
+                            _rest_distance(rest, centre, ne + f, d))
     for v in range(nv):
         for c in range(2):
             centre[ne + nf + v, c] = rest[v, c]
