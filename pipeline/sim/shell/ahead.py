@@ -22,6 +22,8 @@ import os
 import weakref
 from typing import Callable
 
+from pipeline.sim.shell.workers import quiet_child
+
 
 # The process runs at the lowest priority, so that it takes the cores the tear loop leaves idle
 # (between its rounds, in its serial parts, while one worker waits for the other) rather than sharing
@@ -29,9 +31,11 @@ from typing import Callable
 NICENESS = 19
 
 
-def _solve_and_send(conn, fn: Callable[[], object]) -> None:
-    """The forked process: fn()'s result sent back, or None where it raised (the step then solves
-    its substeps itself, and meets the error there)."""
+def _solve_and_send(conn, fn: Callable[[], object], parent: int) -> None:
+    """The forked process (of the stage, pid `parent`): fn()'s result sent back, or None where it
+    raised (the step then solves its substeps itself, and meets the error there). Ctrl-C is the
+    stage's, and the process ends with the stage (workers.quiet_child)."""
+    quiet_child(parent)
     os.nice(NICENESS)
     try:
         result = fn()
@@ -58,7 +62,8 @@ class Ahead:
     def __init__(self, key: object, fn: Callable[[], object]):
         ctx = multiprocessing.get_context("fork")
         self._conn, send = ctx.Pipe(duplex=False)
-        self._process = ctx.Process(target=_solve_and_send, args=(send, fn), daemon=True)
+        self._process = ctx.Process(target=_solve_and_send, args=(send, fn, os.getpid()),
+                                    daemon=True)
         self._process.start()
         send.close()  # the child holds the writing end: a child that dies gives EOF, not a hang
         self.key = key

@@ -18,16 +18,52 @@ only where no OpenMP runtime was loaded before): CHOLMOD's supernodal factor run
 its own size, and a fork of a process whose runtime ran one hangs at the worker's first team
 (measured: every time, at 10k triangles). A worker's error is raised in the stage; a worker that
 dies (killed for memory, say) fails the stage with a StageError instead of leaving it waiting.
+
+Every process the stage forks (a worker here, the frame solved ahead in pipeline.sim.shell.ahead)
+starts with `quiet_child`: Ctrl-C is the stage's to handle (a terminal sends SIGINT to the whole
+process group; the stage stops its children and the command line says "interrupted", with no
+traceback from a child), and a child ends when the stage ends, however it ends (killed by a farm's
+scheduler or the OOM killer), instead of computing on for nobody.
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
+import os
+import signal
 from typing import Callable, Sequence
 
 from pipeline.cores import WORKERS_ENV_VAR
 from pipeline.errors import StageError
 
 _TASK: tuple | None = None  # (function, items) of the running `forked_map`, inherited by its workers
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>: a signal for this process when the thread that forked it ends
+
+
+def quiet_child(parent: int) -> None:
+    """The first thing a process forked by the stage (pid `parent`) does: it ignores SIGINT (the
+    stage stops it: `forked_map`, `Ahead`), and asks Linux for SIGTERM when the stage ends
+    (PR_SET_PDEATHSIG), so a stage that is killed leaves no child computing; where the stage has
+    already ended, it exits. (Linux signals the end of the forking thread: a frame solved ahead for
+    a generator that another thread goes on iterating is then stopped, and its step solves the
+    substeps itself.) Elsewhere than Linux only the first holds (a stage that exits normally stops
+    its children)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl (not Linux)
+        pass
+    if os.getppid() != parent:  # the stage ended before the request
+        os._exit(0)
+
+
+def _terminate(pool) -> None:
+    """Stops the pool's worker processes where they are (the pool then finds them dead and shuts
+    down without waiting for their trials)."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.terminate()
 
 
 def _fork_safe() -> bool:
@@ -69,11 +105,16 @@ def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]
     if len(items) <= 1 or not can_fork(workers):
         return [fn(item) for item in items], False
     _TASK = (fn, items)
+    pool = ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("fork"),
+                               initializer=quiet_child, initargs=(os.getpid(),))
     try:
-        with ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("fork")) as pool:
-            return list(pool.map(_run, range(len(items)))), True
+        return list(pool.map(_run, range(len(items)))), True
     except BrokenProcessPool:  # a worker was killed (by the kernel's OOM killer, say): no hang
         raise StageError(f"a trial-break worker process died (killed, perhaps for memory); rerun with "
                          f"{WORKERS_ENV_VAR}=1 to relax the trials in the stage's own process") from None
+    except BaseException:  # Ctrl-C, or one worker's error: the others' trials are not wanted
+        _terminate(pool)
+        raise
     finally:
+        pool.shutdown(wait=True, cancel_futures=True)
         _TASK = None

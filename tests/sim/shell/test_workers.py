@@ -92,3 +92,117 @@ def _dying(i: int):
 def test_a_killed_worker_fails_the_stage_instead_of_hanging_it():
     with pytest.raises(StageError, match="a trial-break worker process died.*TEARSHEET_SIM_WORKERS=1"):
         workers.forked_map(_dying, [0, 1, 2, 3], 2)
+
+
+# A stage with both kinds of child, each printing its pid first: two trial workers computing for a
+# minute, and the frame solved ahead, whose large result waits in the pipe for the stage to take it
+# (where a Ctrl-C used to interrupt its send with a traceback).
+_STAGE = """import os, sys, time
+import pipeline
+from pipeline.sim.shell import workers
+from pipeline.sim.shell.ahead import Ahead
+
+def started():
+    os.write(1, f"child {os.getpid()}\\n".encode())  # one write: the children share the pipe
+
+def slow(i):
+    started()
+    time.sleep(60)
+    return i
+
+def large():
+    started()
+    return b"x" * 50_000_000
+
+ahead = Ahead("key", large)
+try:
+    workers.forked_map(slow, [0, 1], 2)
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+    sys.exit(130)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Whether process `pid` exists and is not a zombie (a container's init may not reap orphans)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _start_stage():
+    """The stage above in a session of its own, and its three children's pids once all have started."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+
+    stage = subprocess.Popen([sys.executable, "-c", _STAGE], cwd=ROOT, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    lines = [stage.stdout.readline() for _ in range(3)]
+    if not all(line.startswith("child ") for line in lines):
+        stage.kill()
+        raise AssertionError(f"the stage did not start its children: {lines} {stage.communicate()[1]}")
+    return stage, [int(line.split()[1]) for line in lines]
+
+
+def _kill(pids: list[int]) -> None:
+    """No test leaves a child behind, whatever it found."""
+    import signal
+
+    for pid in pids:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _gone_within(pids: list[int], seconds: float) -> bool:
+    import time
+
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if not any(_alive(p) for p in pids):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self") or "fork" not in __import__("multiprocessing").get_all_start_methods(),
+                    reason="needs fork and /proc")
+def test_ctrl_c_stops_the_stages_children_without_a_traceback():
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the trial workers and
+    the frame solved ahead compute: the stage ends at once (not after their minute), no child prints
+    a traceback, and none is left."""
+    import signal
+
+    import time
+
+    stage, children = _start_stage()
+    try:
+        time.sleep(0.5)  # the frame solved ahead is in its send by now
+        os.killpg(stage.pid, signal.SIGINT)
+        out, err = stage.communicate(timeout=30)
+        assert stage.returncode == 130 and "interrupted" in out
+        assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+        assert _gone_within(children, 10.0)
+    finally:
+        _kill(children)
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_stage_leaves_no_child_computing():
+    """The stage killed outright (SIGKILL: a farm's scheduler, the OOM killer), so no cleanup of its
+    own runs: its children end too (PR_SET_PDEATHSIG), within seconds instead of their minute."""
+    import signal
+
+    stage, children = _start_stage()
+    try:
+        assert all(_alive(p) for p in children)
+        os.kill(stage.pid, signal.SIGKILL)
+        stage.wait(timeout=30)
+        assert _gone_within(children, 10.0)
+    finally:
+        _kill(children)
+        stage.stdout.close()
+        stage.stderr.close()
