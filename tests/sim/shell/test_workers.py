@@ -1,8 +1,11 @@
-"""The tear loop's trial workers (pipeline.sim.shell.workers): how many there are (pipeline.cores), and that a
-forked map gives what the serial loop gives, in order, with a worker's error raised here."""
+"""The tear loop's trial workers (pipeline.sim.shell.workers): how many there are (pipeline.cores), that a
+forked map gives what the serial loop gives, in order, with a worker's error raised here, and that the
+stage's children (the workers, the frame solved ahead) stop with it on Ctrl-C or when it is killed."""
 from __future__ import annotations
 
 import os
+import signal
+import time
 
 import numpy as np
 import pytest
@@ -150,16 +153,12 @@ def _start_stage():
 
 def _kill(pids: list[int]) -> None:
     """No test leaves a child behind, whatever it found."""
-    import signal
-
     for pid in pids:
         if _alive(pid):
             os.kill(pid, signal.SIGKILL)
 
 
 def _gone_within(pids: list[int], seconds: float) -> bool:
-    import time
-
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         if not any(_alive(p) for p in pids):
@@ -172,12 +171,8 @@ def _gone_within(pids: list[int], seconds: float) -> bool:
                     reason="needs fork and /proc")
 def test_ctrl_c_stops_the_stages_children_without_a_traceback():
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the trial workers and
-    the frame solved ahead compute: the stage ends at once (not after their minute), no child prints
-    a traceback, and none is left."""
-    import signal
-
-    import time
-
+    the frame solved ahead compute: the stage ends within seconds (not after their minute), no child
+    prints a traceback, and none is left."""
     stage, children = _start_stage()
     try:
         time.sleep(0.5)  # the frame solved ahead is in its send by now
@@ -194,8 +189,6 @@ def test_ctrl_c_stops_the_stages_children_without_a_traceback():
 def test_a_killed_stage_leaves_no_child_computing():
     """The stage killed outright (SIGKILL: a farm's scheduler, the OOM killer), so no cleanup of its
     own runs: its children end too (PR_SET_PDEATHSIG), within seconds instead of their minute."""
-    import signal
-
     stage, children = _start_stage()
     try:
         assert all(_alive(p) for p in children)
