@@ -17,7 +17,8 @@ thread (`_fork_safe`: `import pipeline` sets OMP_THREAD_LIMIT=1 unless it is set
 only where no OpenMP runtime was loaded before): CHOLMOD's supernodal factor runs OpenMP teams of
 its own size, and a fork of a process whose runtime ran one hangs at the worker's first team
 (measured: every time, at 10k triangles). A worker's error is raised in the stage; a worker that
-dies (killed for memory, say) fails the stage with a StageError instead of leaving it waiting.
+dies (killed for memory, say) fails the stage with a StageError instead of leaving it waiting; a
+fork the kernel refuses (OSError) leaves the round's trials to the stage's own process.
 
 Every process the stage forks (a worker here, the frame solved ahead in pipeline.sim.shell.ahead)
 starts with `quiet_child`: Ctrl-C is the stage's to handle (a terminal sends SIGINT to the whole
@@ -58,12 +59,14 @@ def quiet_child(parent: int) -> None:
         os._exit(0)
 
 
-def _terminate(pool) -> None:
+def _terminate(pool, join: bool = False) -> None:
     """Stops the pool's worker processes where they are (the pool then finds them dead and shuts
-    down without waiting for their trials)."""
+    down without waiting for their trials); join: and waits for them (where the pool does not)."""
     for process in list((getattr(pool, "_processes", None) or {}).values()):
         if process.is_alive():
             process.terminate()
+        if join:
+            process.join()
 
 
 def _fork_safe() -> bool:
@@ -97,7 +100,8 @@ def _run(i: int):
 def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]:
     """([fn(item) for item in items] in order, whether worker processes computed them): with
     `workers` > 1 and more than one item, in min(workers, len(items)) forked processes (fn and the
-    items reach them by the fork, only the results are pickled back)."""
+    items reach them by the fork, only the results are pickled back); where no process can be forked
+    (OSError: the kernel refuses the memory, say), in this process, the same numbers."""
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
@@ -108,7 +112,12 @@ def forked_map(fn: Callable, items: Sequence, workers: int) -> tuple[list, bool]
     pool = ProcessPoolExecutor(min(workers, len(items)), mp_context=multiprocessing.get_context("fork"),
                                initializer=quiet_child, initargs=(os.getpid(),))
     try:
-        return list(pool.map(_run, range(len(items)))), True
+        try:
+            results = pool.map(_run, range(len(items)))  # submits every item: the workers fork here
+        except OSError:  # no process to be had (fork refused for memory, say): computed here instead
+            _terminate(pool, join=True)  # those already forked (the pool has not started managing them)
+            return [fn(item) for item in items], False
+        return list(results), True
     except BrokenProcessPool:  # a worker was killed (by the kernel's OOM killer, say): no hang
         raise StageError(f"a trial-break worker process died (killed, perhaps for memory); rerun with "
                          f"{WORKERS_ENV_VAR}=1 to relax the trials in the stage's own process") from None

@@ -199,3 +199,27 @@ def test_a_killed_stage_leaves_no_child_computing():
         _kill(children)
         stage.stdout.close()
         stage.stderr.close()
+
+
+@pytest.mark.parametrize("refused", [1, 2])
+def test_a_refused_fork_leaves_the_work_to_the_stage(monkeypatch, refused):
+    """Where the kernel refuses a fork (ENOMEM under strict overcommit, say), at the first worker or
+    the second, the stage computes the items itself, the same numbers, and no worker is left."""
+    import errno
+    import multiprocessing
+
+    real, calls = os.fork, []
+
+    def fork():
+        calls.append(1)
+        if len(calls) == refused:
+            raise OSError(errno.ENOMEM, "Cannot allocate memory")
+        return real()
+
+    monkeypatch.setattr(os, "fork", fork)
+    items = [np.linspace(0.0, float(i), 1000 + i) for i in range(4)]
+    results, forked = workers.forked_map(_heavy, items, 2)
+    monkeypatch.setattr(os, "fork", real)
+    assert forked is False and len(calls) == refused
+    assert results == [(float(np.sum(np.sin(a))), os.getpid()) for a in items]
+    assert multiprocessing.active_children() == []
