@@ -574,13 +574,14 @@ def _parse_path(path: str, keypath: str, value: Any) -> tuple[tuple[float, ...],
         if all(b[0] > a[0] for a, b in zip(pts, pts[1:])):
             return pts
     raise SceneError(f"{path}: {keypath} = {_fmt(value) if not isinstance(value, dict) else 'a table'}, "
-                     "expected a list of [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] (t = step number, "
-                     "increasing; offsets from rest in m; rotation vector in degrees)")
+                     "expected a list of [t, dx, dy], [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz] (t = step "
+                     "number, increasing; offsets from rest in m; rotation vector in degrees)")
 
 
 def _parse_loads(path: str, table: Any, sheet: Any, shell: bool) -> Loads:
     if not isinstance(table, dict):
-        raise SceneError(f"{path}: [loads] must be a table with [[loads.fixed]] and [[loads.force]] entries")
+        kinds = ", ".join(f"[[loads.{kind}]]" for kind in _LOAD_ENTRIES)
+        raise SceneError(f"{path}: [loads] must be a table of {kinds} entries")
     for k in table:
         if k not in _LOAD_ENTRIES:
             raise SceneError(f"{path}: [loads].{k}: unknown key (known: {', '.join(_LOAD_ENTRIES)})")

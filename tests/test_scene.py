@@ -44,6 +44,23 @@ def test_bad_value_names_file_key_and_expectation(edit, key, expected):
     assert "\n" not in msg
 
 
+def test_the_grip_path_and_loads_table_errors_name_every_accepted_form():
+    """The messages list what is accepted: all three forms of a grip path point, all load kinds."""
+    import tomllib
+
+    from pipeline.scene import parse_scene
+
+    text = MINIMAL_SCENE + "\n[[loads.grip]]\nat = [0.1, 0.1]\npath = [[0, 0.0]]\n"
+    with pytest.raises(SceneError) as exc:
+        parse_scene_text(text, "s.toml")
+    assert "[[loads.grip]][1].path = [[0, 0.0]]" in str(exc.value)
+    assert "[t, dx, dy], [t, dx, dy, dz] or [t, dx, dy, dz, rx, ry, rz]" in str(exc.value)
+    mapping = {**tomllib.loads(MINIMAL_SCENE), "loads": 3}
+    with pytest.raises(SceneError, match=re.escape("[loads] must be a table of [[loads.fixed]], "
+                                                   "[[loads.force]], [[loads.grip]] entries")):
+        parse_scene(mapping, "x")
+
+
 def test_unknown_section_is_an_error():
     with pytest.raises(SceneError, match=r"\[lighting\]: unknown section"):
         parse_scene_text(MINIMAL_SCENE + "\n[lighting]\nx = 1\n", "s.toml")
