@@ -699,6 +699,19 @@ def _check_mechanics(path: str, doc: dict, shell: bool) -> None:
                                  "[simulation] mechanics = \"shell\" or remove the key")
 
 
+def _check_shell_stiffness(path: str, mat: Any) -> None:
+    """Refuse a shell material whose stiffnesses or mass are beyond float64 (E t, E t³/12, ρ t): the
+    potential would be infinite from the first Newton iterate."""
+    E, t, rho = mat.youngs_modulus, mat.thickness, mat.density
+    for what, value in (("membrane stiffness E t", E * t), ("bending stiffness E t³/12", E * t * t * t / 12.0),
+                        ("mass per area ρ t", rho * t)):
+        if not math.isfinite(value):
+            raise SceneError(f"{path}: [material].youngs_modulus = {_fmt(E)}, [material].thickness = {_fmt(t)}, "
+                             f"[material].density = {_fmt(rho)}: the {what} is beyond float64; expected a "
+                             "sheet's values (paper: E about 4e9 Pa, thickness about 1e-4 m, density about 800 "
+                             "kg/m³)")
+
+
 def parse_scene_text(text: str, path: str = "<scene>") -> Scene:
     """Parse and validate scene TOML `text`; `path` is used in messages and for the scene name."""
     if text.startswith("\ufeff"):
@@ -735,6 +748,8 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
         raise SceneError(f"{path}: [sheet].width = {_fmt(sh.width)}, [sheet].height = {_fmt(sh.height)}: {problem}")
     shell = parts["simulation"].mechanics == "shell"
     _check_mechanics(path, doc, shell)
+    if shell:
+        _check_shell_stiffness(path, parts["material"])
     if "loads" not in doc and not shell:
         raise SceneError(f"{path}: [loads]: missing, expected [[loads.fixed]] (at least 2) and [[loads.force]] entries")
     loads = _parse_loads(path, doc.get("loads", {}), parts["sheet"], shell)

@@ -117,6 +117,10 @@ LBFGS_PAIRS = 8
 # least MIXED_BELOW × tolerance; then chord steps on the last mixed factor or exact iterations follow
 # (only they end Newton).
 MIXED_BELOW = 100.0
+# Newton meets a non-finite potential or gradient at an iterate it accepted (not a line search's trial
+# point, which is refused) only where float64 overflows:
+NOT_FINITE = ("the shell's potential or its gradient is not finite at a Newton iterate (float64 overflows: "
+              "[material] youngs_modulus, thickness or density, or the loads, far too large for the sheet)")
 
 
 @dataclass(frozen=True)
@@ -525,6 +529,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         else:
             value, grad, hess, _, projected = objective(energy, q, f, inertia, 2, contacts, project=False,
                                                         fallback=True, stress=mixed)
+            if not (np.isfinite(value) and np.isfinite(grad).all()):
+                raise StageError(NOT_FINITE)
             g = grad[idx]
             residual = float(np.abs(g).max())
             H = free_block(hess)

@@ -611,6 +611,27 @@ def test_a_triangle_collapsed_in_current_space_is_not_published():
     assert problem is not None and problem.startswith(f"{held} triangle(s) collapsed in current space")
 
 
+
+@pytest.mark.parametrize("material, what", [({"thickness": 1e300}, "membrane stiffness E t"),
+                                            ({"thickness": 1e120}, "bending stiffness E t³/12"),
+                                            ({"density": 1e300, "thickness": 1e10}, "mass per area ρ t")])
+def test_a_shell_material_beyond_float64_is_refused_naming_the_keys(material, what):
+    with pytest.raises(SceneError, match=rf"\[material\].youngs_modulus = .*\[material\].thickness = .*"
+                                         rf"\[material\].density = .*: the {what} is beyond float64"):
+        drape_scene().replace({"material": material})
+
+
+def test_a_sheet_whose_energy_overflows_float64_is_a_stage_error_naming_the_keys():
+    """Stiffnesses within float64 whose element energies are not (E t³/12 about 1e305, times the
+    curvature terms) make the potential infinite at Newton's first iterate: a StageError naming the
+    material keys, not numpy's LinAlgError from the Hessian's projection."""
+    from pipeline.errors import StageError
+
+    scene = drape_scene().replace({"material": {"youngs_modulus": 1e300, "thickness": 1e2}})
+    with pytest.raises(StageError, match=r"not finite at a Newton iterate .*youngs_modulus, thickness or density"):
+        with np.errstate(over="ignore", invalid="ignore"):
+            list(simulate(scene))
+
 # --- 8. torn pieces -------------------------------------------------------------------------------
 
 def torn_strip(integrator: str, substeps: int = 8):
