@@ -118,9 +118,12 @@ LBFGS_PAIRS = 8
 # (only they end Newton).
 MIXED_BELOW = 100.0
 # Newton meets a non-finite potential or gradient at an iterate it accepted (not a line search's trial
-# point, which is refused) only where float64 overflows:
+# point, which is refused) only where float64 overflows, or where the prescribed dofs, which no barrier
+# holds back, moved the sheet into contact with itself (its start is otherwise kept out of contact):
 NOT_FINITE = ("the shell's potential or its gradient is not finite at a Newton iterate (float64 overflows: "
               "[material] youngs_modulus, thickness or density, or the loads, far too large for the sheet)")
+IN_CONTACT = ("a Newton iterate of the shell is in contact (the contact barrier is infinite there): the grips "
+              "or clamps moved the sheet's pieces into each other; slow the grips' paths or add substeps")
 
 
 @dataclass(frozen=True)
@@ -529,6 +532,8 @@ def minimize(energy, q0: np.ndarray, free: np.ndarray, f: np.ndarray, inertia: I
         else:
             value, grad, hess, _, projected = objective(energy, q, f, inertia, 2, contacts, project=False,
                                                         fallback=True, stress=mixed)
+            if grad is None:  # the contact barrier is infinite here (the objective gives no derivatives)
+                raise StageError(IN_CONTACT)
             if not (np.isfinite(value) and np.isfinite(grad).all()):
                 raise StageError(NOT_FINITE)
             g = grad[idx]

@@ -632,6 +632,27 @@ def test_a_sheet_whose_energy_overflows_float64_is_a_stage_error_naming_the_keys
         with np.errstate(over="ignore", invalid="ignore"):
             list(simulate(scene))
 
+
+class _Touching:
+    """A contact term whose barrier is infinite wherever it is asked (the sheet already in contact)."""
+
+    def terms(self, x, order):
+        return float("inf"), None, None
+
+
+def test_newton_started_in_contact_is_a_stage_error_not_a_crash():
+    """Where a Newton iterate is in contact (only prescribed dofs, which no barrier holds back, can
+    put it there), Newton says so instead of failing on the missing derivatives."""
+    from types import SimpleNamespace
+
+    from pipeline.errors import StageError
+    from pipeline.sim.shell import newton
+
+    n = 3
+    with pytest.raises(StageError, match="is in contact .*the grips or clamps moved the sheet's pieces into each"):
+        newton.minimize(SimpleNamespace(n_vertices=n), np.zeros(3 * n), np.ones(3 * n, dtype=bool), np.zeros(3 * n),
+                        None, 1e-6, 5, 0.01, newton.Factorizer(), contacts=(_Touching(),))
+
 # --- 8. torn pieces -------------------------------------------------------------------------------
 
 def torn_strip(integrator: str, substeps: int = 8):
