@@ -181,10 +181,11 @@ def emitter_weights(scene: Any, cam: Camera, bounds: Bounds | None = None) -> di
 
 def sampler_spp(sampler: str, spp: int) -> int:
     """The sample count `sampler` really takes for a request of `spp`: ldsampler rounds up to a
-    power of 4 (Mitsuba would round and warn; we round first and log it), the others take spp."""
+    power of 4, at least 4 (Mitsuba would round and warn; we round first and log it), the others
+    take spp."""
     if sampler != "ldsampler":
         return spp
-    n = 1
+    n = 4
     while n < spp:
         n *= 4
     return n

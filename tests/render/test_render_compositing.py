@@ -184,11 +184,18 @@ def test_per_frame_seeds_differ_by_step_and_repeat():
     assert len(set(seeds)) == 5 and seeds == [frame_seed(moving, k) for k in range(5)]
 
 
-def test_ldsampler_spp_is_rounded_up_to_a_power_of_four():
+def test_ldsampler_spp_is_rounded_up_to_a_power_of_four(variant):
+    """The count the log, the frame's `spp` attribute and the render use is the one Mitsuba's
+    ldsampler takes (asked of the plugin itself: it takes at least 4, so 1 becomes 4)."""
+    import mitsuba as mi
+
     from render.assemble import sampler_spp
 
-    assert [sampler_spp("ldsampler", n) for n in (1, 4, 5, 16, 32, 64)] == [1, 4, 16, 16, 64, 64]
+    assert [sampler_spp("ldsampler", n) for n in (1, 4, 5, 16, 32, 64)] == [4, 4, 16, 16, 64, 64]
     assert sampler_spp("independent", 32) == 32
+    mi.set_variant(variant)
+    for n in (1, 2, 3, 4, 5, 15, 16, 17, 64, 65, 256):
+        assert sampler_spp("ldsampler", n) == mi.load_dict({"type": "ldsampler", "sample_count": n}).sample_count()
 
 
 def test_default_camera_frames_the_shot_bounds_when_the_manifest_has_them():
