@@ -180,15 +180,18 @@ def emitter_weights(scene: Any, cam: Camera, bounds: Bounds | None = None) -> di
 
 
 def sampler_spp(sampler: str, spp: int) -> int:
-    """The sample count `sampler` really takes for a request of `spp`: ldsampler rounds up to a
-    power of 4, at least 4 (Mitsuba would round and warn; we round first and log it), the others
-    take spp."""
-    if sampler != "ldsampler":
-        return spp
-    n = 4
-    while n < spp:
-        n *= 4
-    return n
+    """The sample count `sampler` really takes for a request of `spp` (Mitsuba would round and warn;
+    we round first and log it): ldsampler rounds up to a power of 4, at least 4; multijitter to a
+    grid of ⌊√spp⌋ columns by as many rows as it takes; independent takes spp."""
+    if sampler == "ldsampler":
+        n = 4
+        while n < spp:
+            n *= 4
+        return n
+    if sampler == "multijitter":
+        columns = math.isqrt(spp)
+        return columns * -(-spp // columns)
+    return spp
 
 
 def mesh_shape(name: str, positions: np.ndarray, faces: np.ndarray, uv: np.ndarray, bsdf: dict,

@@ -201,7 +201,8 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     spp = sampler_spp(scene.render.sampler, cam.spp)
     t3 = time.perf_counter()
     if spp != cam.spp:
-        log(f"frame {step}: spp {cam.spp} rounded up to {spp} ({scene.render.sampler} takes powers of 4)")
+        takes = "powers of 4" if scene.render.sampler == "ldsampler" else "full grids of ⌊√spp⌋ columns"
+        log(f"frame {step}: spp {cam.spp} rounded up to {spp} ({scene.render.sampler} takes {takes})")
     log(f"frame {step}: rendering {cam.width}x{cam.height} px at {spp} spp on {variant}, {scene.render.sampler} "
         f"seed {seed} ({len(inputs.ribbons)} ribbon(s))")
     try:

@@ -186,7 +186,8 @@ def test_per_frame_seeds_differ_by_step_and_repeat():
 
 def test_ldsampler_spp_is_rounded_up_to_a_power_of_four(variant):
     """The count the log, the frame's `spp` attribute and the render use is the one Mitsuba's
-    ldsampler takes (asked of the plugin itself: it takes at least 4, so 1 becomes 4)."""
+    samplers take (asked of the plugins themselves: ldsampler takes at least 4, so 1 becomes 4;
+    multijitter rounds 5 up to 6)."""
     import mitsuba as mi
 
     from render.assemble import sampler_spp
@@ -194,8 +195,10 @@ def test_ldsampler_spp_is_rounded_up_to_a_power_of_four(variant):
     assert [sampler_spp("ldsampler", n) for n in (1, 4, 5, 16, 32, 64)] == [4, 4, 16, 16, 64, 64]
     assert sampler_spp("independent", 32) == 32
     mi.set_variant(variant)
-    for n in (1, 2, 3, 4, 5, 15, 16, 17, 64, 65, 256):
-        assert sampler_spp("ldsampler", n) == mi.load_dict({"type": "ldsampler", "sample_count": n}).sample_count()
+    for sampler in ("ldsampler", "multijitter", "independent"):
+        for n in list(range(1, 70)) + [255, 256, 1000]:
+            taken = mi.load_dict({"type": sampler, "sample_count": n}).sample_count()
+            assert sampler_spp(sampler, n) == taken, (sampler, n)
 
 
 def test_default_camera_frames_the_shot_bounds_when_the_manifest_has_them():
