@@ -187,8 +187,8 @@ SIMULATION_KEYS = (
 TEXTURE_KEYS = (
     Key("fringe_width", "float", 2.0e-3, "m", "width of the torn-edge strip on each side of a crack "
         "(paper fibres are 1–5 mm long)", _positive, "> 0"),
-    Key("texel_size", "float", 25.0e-6, "m", "physical size of one alpha-map texel (≈ a fibre's width)",
-        _positive, "> 0"),
+    Key("texel_size", "float", 25.0e-6, "m", "physical size of one alpha-map texel (≈ a fibre's width; at most "
+        "fringe_width / 2, two texels across the fringe)", _positive, "> 0"),
     Key("octaves", "int", 5, "", "turbulence octaves n (paper eq. 9); octaves finer than 2 texels are dropped",
         lambda v: 1 <= v <= 16, "1 ≤ octaves ≤ 16"),
     Key("noise_scale", "float", 4.0e-3, "m", "period of the coarsest noise octave along the crack",
@@ -750,6 +750,11 @@ def parse_scene(mapping: dict, name: str, path: str | None = None) -> Scene:
     _check_mechanics(path, doc, shell)
     if shell:
         _check_shell_stiffness(path, parts["material"])
+    tx = parts["texture"]
+    if tx.texel_size > tx.fringe_width / 2:
+        raise SceneError(f"{path}: [texture].texel_size = {_fmt(tx.texel_size)}, [texture].fringe_width = "
+                         f"{_fmt(tx.fringe_width)}, expected texel_size ≤ fringe_width / 2 (an alpha map at least "
+                         "2 texels across the torn fringe)")
     if "loads" not in doc and not shell:
         raise SceneError(f"{path}: [loads]: missing, expected [[loads.fixed]] (at least 2) and [[loads.force]] entries")
     loads = _parse_loads(path, doc.get("loads", {}), parts["sheet"], shell)

@@ -32,6 +32,8 @@ def test_default_scene_loads_with_defaults_filled_in():
     (("[material]", "[render]\ncamera_target = [0.1, 0.1]\n\n[material]"), "[render].camera_target",
      "a list of 3 numbers (m)"),
     (("[material]", "[farm]\npartition = \"a,b\"\n\n[material]"), "[farm].partition", "one partition name"),
+    (("[material]", "[texture]\ntexel_size = 0.0015\n\n[material]"), "[texture].texel_size = 0.0015, "
+     "[texture].fringe_width = 0.002", "expected texel_size ≤ fringe_width / 2"),
 ])
 def test_bad_value_names_file_key_and_expectation(edit, key, expected):
     text = MINIMAL_SCENE.replace(*edit, 1)  # bad TOML on purpose: the parser's own messages
