@@ -228,7 +228,8 @@ RENDER_KEYS = (
         _rgb_nonneg, "each channel ≥ 0"),
     Key("sampler", "str", "ldsampler", "", "\"ldsampler\": low-discrepancy (0,2)-sequence, spp rounded up to a "
         "power of 4, at least 4 (the log says so); \"multijitter\": correlated multi-jittered, spp rounded up "
-        "to a grid of ⌊√spp⌋ columns (the log says so); \"independent\": uniform random", choices=("ldsampler", "multijitter", "independent")),
+        "to a grid of ⌊√spp⌋ columns (the log says so); \"independent\": uniform random",
+        choices=("ldsampler", "multijitter", "independent")),
     Key("seed_per_frame", "bool", False, "", "derive each frame's sampler seed from [simulation].seed and the step "
         "(grain moves with the paper instead of staying fixed on the screen); false: every frame uses the seed"),
     Key("denoise", "bool", False, "", "denoise the beauty with Open Image Denoise (pyoidn), guided by the albedo "

@@ -167,8 +167,10 @@ def _gone_within(pids: list[int], seconds: float) -> bool:
     return False
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc/self") or "fork" not in __import__("multiprocessing").get_all_start_methods(),
-                    reason="needs fork and /proc")
+_FORK_AND_PROC = os.path.isdir("/proc/self") and "fork" in __import__("multiprocessing").get_all_start_methods()
+
+
+@pytest.mark.skipif(not _FORK_AND_PROC, reason="needs fork and /proc")
 def test_ctrl_c_stops_the_stages_children_without_a_traceback():
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) while the trial workers and
     the frame solved ahead compute: the stage ends within seconds (not after their minute), no child
