@@ -9,16 +9,17 @@ with it; their nested-dissection permutations come back, and the stage analyses 
 patterns again for the rounds after, `mechanics._prime_recurring`), and every cache hands back
 what a fresh computation gives. Tested in tests/sim/shell/test_tearing.py (one worker against two).
 
-Workers (pipeline.cores.worker_count): the environment variable TEARSHEET_SIM_WORKERS (an integer
-≥ 1), else the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation,
-not the machine's), at most MAX_WORKERS. One worker, a single trial, or a platform without fork runs
-the trials in this process, and so does a process whose OpenMP runtime may run teams of more than one
-thread (`_fork_safe`: `import pipeline` sets OMP_THREAD_LIMIT=1 unless it is set, which holds
-only where no OpenMP runtime was loaded before): CHOLMOD's supernodal factor runs OpenMP teams of
-its own size, and a fork of a process whose runtime ran one hangs at the worker's first team
-(measured: every time, at 10k triangles). A worker's error is raised in the stage; a worker that
-dies (killed for memory, say) fails the stage with a StageError instead of leaving it waiting; a
-fork the kernel refuses (OSError) leaves the round's trials to the stage's own process.
+Workers (pipeline.cores.worker_count): the environment variable TEARSHEET_SIM_WORKERS (an integer ≥
+1), else the cores this process may run on (`os.sched_getaffinity`: a SLURM task's allocation, not
+the machine's), at most MAX_WORKERS. One worker, a single trial, a platform without fork or a
+daemonic process (a multiprocessing.Pool worker: Python allows it no children) runs the trials in
+this process, and so does a process whose OpenMP runtime may run teams of more than one thread
+(`_fork_safe`: `import pipeline` sets OMP_THREAD_LIMIT=1 unless it is set, which holds only where no
+OpenMP runtime was loaded before): CHOLMOD's supernodal factor runs OpenMP teams of its own size,
+and a fork of a process whose runtime ran one hangs at the worker's first team (measured: every
+time, at 10k triangles). A worker's error is raised in the stage; a worker that dies (killed for
+memory, say) fails the stage with a StageError instead of leaving it waiting; a fork the kernel
+refuses (OSError) leaves the round's trials to the stage's own process.
 
 Every process the stage forks (a worker here, the frame solved ahead in pipeline.sim.shell.ahead)
 starts with `quiet_child`: Ctrl-C is the stage's to handle (a terminal sends SIGINT to the whole
@@ -87,9 +88,11 @@ def _fork_safe() -> bool:
 
 
 def can_fork(workers: int) -> bool:
-    """Whether work goes to forked processes with `workers` workers: more than one, fork available
-    and the OpenMP runtimes fork-safe (`_fork_safe`)."""
-    return workers > 1 and "fork" in multiprocessing.get_all_start_methods() and _fork_safe()
+    """Whether work goes to forked processes with `workers` workers: more than one, fork available,
+    this process not a daemon (a multiprocessing.Pool worker, say, running a simulation of a user's
+    script: Python refuses it children) and the OpenMP runtimes fork-safe (`_fork_safe`)."""
+    return (workers > 1 and "fork" in multiprocessing.get_all_start_methods()
+            and not multiprocessing.current_process().daemon and _fork_safe())
 
 
 def _run(i: int):

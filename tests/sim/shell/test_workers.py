@@ -225,3 +225,25 @@ def test_a_refused_fork_leaves_the_work_to_the_stage(monkeypatch, refused):
     assert forked is False and len(calls) == refused
     assert results == [(float(np.sum(np.sin(a))), os.getpid()) for a in items]
     assert multiprocessing.active_children() == []
+
+
+_ITEMS = [np.linspace(0.0, float(i), 500 + i) for i in range(3)]
+
+
+def _in_a_pool_worker(_):
+    results, forked = workers.forked_map(_heavy, _ITEMS, 2)
+    return forked, workers.can_fork(2), [value for value, _ in results]
+
+
+@pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(), reason="no fork here")
+def test_a_simulation_in_a_pool_worker_keeps_its_trials_in_that_process():
+    """A user's script that runs simulations in a multiprocessing.Pool: its workers are daemonic,
+    and Python allows them no children (AssertionError), so there the trials are relaxed, and the
+    next frame solved, in the process itself (can_fork is False), with the same numbers."""
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        forked, can, values = pool.map(_in_a_pool_worker, [0])[0]
+    assert forked is False and can is False
+    assert values == [float(np.sum(np.sin(a))) for a in _ITEMS]
+    assert workers.can_fork(2) == workers._fork_safe()  # here, in no daemon, only OpenMP decides
