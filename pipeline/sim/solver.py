@@ -49,25 +49,30 @@ PCG_REFACTOR_ITERATIONS = 40
 _CONTROLLER: tuple | None = None
 
 
+def threadpool_controller():
+    """threadpoolctl's controller of the BLAS and OpenMP libraries loaded in the process, kept while
+    no module has been imported since it was made, and made again after any import (the way a new
+    native library comes in): finding the libraries takes 0.7 ms (1.2 ms with Mitsuba loaded, 2 ms
+    with numba too), which every simulation step paid (`one_blas_thread`: a third to a half of a
+    64-triangle step of the paper's mechanics), and every tear round of the shell
+    (pipeline.sim.shell.workers asks whether a fork is safe); a kept controller's limit takes
+    0.02 ms."""
+    from threadpoolctl import ThreadpoolController
+
+    global _CONTROLLER
+    if _CONTROLLER is None or _CONTROLLER[0] != len(sys.modules):
+        _CONTROLLER = (len(sys.modules), ThreadpoolController())
+    return _CONTROLLER[1]
+
+
 @contextmanager
 def one_blas_thread():
     """Inside: every BLAS and OpenMP library loaded in the process (numpy's, and the system OpenBLAS
     that CHOLMOD calls, loaded here first: threadpoolctl sees only loaded libraries) on one thread,
-    whatever the machine's cores or OPENBLAS_NUM_THREADS; restored on exit.
-
-    The controller (threadpoolctl's list of the loaded libraries) is kept while no module has been
-    imported since it was made, and made again after any import (the way a new native library
-    comes in): finding the libraries takes 0.7 ms (1.2 ms with Mitsuba loaded), which every
-    simulation step paid, a third to a half of a 64-triangle step of the paper's mechanics; a kept
-    controller's limit takes 0.02 ms."""
-    from threadpoolctl import ThreadpoolController
-
-    global _CONTROLLER
+    whatever the machine's cores or OPENBLAS_NUM_THREADS; restored on exit (`threadpool_controller`,
+    kept between steps)."""
     cholmod_available()
-    if _CONTROLLER is None or _CONTROLLER[0] != len(sys.modules):
-        controller = ThreadpoolController()
-        _CONTROLLER = (len(sys.modules), controller)
-    with _CONTROLLER[1].limit(limits=1):
+    with threadpool_controller().limit(limits=1):
         yield
 
 

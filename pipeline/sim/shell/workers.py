@@ -73,11 +73,9 @@ def _terminate(pool, join: bool = False) -> None:
 def _fork_safe() -> bool:
     """True when every OpenMP runtime loaded in this process is limited to one thread per team
     (omp_get_thread_limit), so that none has threads a fork would lose."""
-    import ctypes
+    from pipeline.sim.solver import threadpool_controller
 
-    from threadpoolctl import ThreadpoolController
-
-    for lib in ThreadpoolController().select(user_api="openmp").lib_controllers:
+    for lib in threadpool_controller().select(user_api="openmp").lib_controllers:
         try:
             limit = ctypes.CDLL(lib.filepath).omp_get_thread_limit()
         except (OSError, AttributeError):
