@@ -179,6 +179,10 @@ def emitter_weights(scene: Any, cam: Camera, bounds: Bounds | None = None) -> di
     return {k: max(v / top, LOOK.min_weight) for k, v in weights.items()}
 
 
+# What each sampler that rounds a sample count takes (`sampler_spp`), in the words the log uses
+SAMPLER_ROUNDING = {"ldsampler": "powers of 4, at least 4", "multijitter": "full grids of ⌊√spp⌋ columns"}
+
+
 def sampler_spp(sampler: str, spp: int) -> int:
     """The sample count `sampler` really takes for a request of `spp` (Mitsuba would round and warn;
     we round first and log it): ldsampler rounds up to a power of 4, at least 4; multijitter to a

@@ -24,7 +24,7 @@ from pipeline.io.layout import Layout
 from pipeline.io.versions import stage_versions
 
 from .aov import aov_layers
-from .assemble import camera, sampler_spp, scene_dict, sensor_dict, sheet_centre, world_to_camera, camera_to_ndc
+from .assemble import SAMPLER_ROUNDING, camera, sampler_spp, scene_dict, sensor_dict, sheet_centre, world_to_camera, camera_to_ndc
 from .errors import RenderError
 from .inputs import read_step
 from .variant import choose_variant
@@ -201,8 +201,8 @@ def render_frame(scene: Any, out: str | Path, step: int, preview: bool = False,
     spp = sampler_spp(scene.render.sampler, cam.spp)
     t3 = time.perf_counter()
     if spp != cam.spp:
-        takes = "powers of 4" if scene.render.sampler == "ldsampler" else "full grids of ⌊√spp⌋ columns"
-        log(f"frame {step}: spp {cam.spp} rounded up to {spp} ({scene.render.sampler} takes {takes})")
+        log(f"frame {step}: spp {cam.spp} rounded up to {spp} ({scene.render.sampler} takes "
+            f"{SAMPLER_ROUNDING[scene.render.sampler]})")
     log(f"frame {step}: rendering {cam.width}x{cam.height} px at {spp} spp on {variant}, {scene.render.sampler} "
         f"seed {seed} ({len(inputs.ribbons)} ribbon(s))")
     try:
